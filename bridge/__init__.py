@@ -1,0 +1,1 @@
+"""MAVLink <-> Zenoh bridge (MAVROS-like). Other packages import only bridge.msgs."""

@@ -1,0 +1,98 @@
+"""Every Zenoh key expression of uam-sitl, with its message type and owners.
+
+Keys are ``uam/<vehicle>/<topic>``. A topic's producer and consumers are
+listed here so that one search for a topic name finds both ends; each module
+also states what it subscribes and publishes at its top.
+
+Services (``kind="service"``) are Zenoh queryables: the request payload is the
+topic's message type, the reply is always a ServiceReply.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from bridge.msgs import types as t
+
+_VEHICLE_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+
+
+@dataclass(frozen=True)
+class Topic:
+    suffix: str
+    msg_type: type[t.Message]
+    kind: str  # "pub" (publish/subscribe) or "service" (queryable)
+    producer: str
+    consumers: tuple[str, ...]
+
+
+TOPICS: dict[str, Topic] = {
+    # world -> controller, bridge, missions
+    "mocap": Topic("mocap", t.MocapSample, "pub", "sitl (hardware: mocap adapter)", ("controller", "bridge", "missions")),
+    "joints_state": Topic("joints/state", t.JointState, "pub", "sitl (hardware: servo adapter)", ("controller", "missions")),
+    # missions -> world
+    "joints_cmd": Topic("joints/cmd", t.JointCommand, "pub", "missions", ("sitl (hardware: servo adapter)",)),
+    "gripper_cmd": Topic("gripper/cmd", t.GripperCommand, "pub", "missions", ("sitl (hardware: servo adapter)",)),
+    # controller <-> bridge, missions
+    "setpoint_attitude": Topic("setpoint/attitude", t.AttitudeSetpoint, "pub", "controller", ("bridge",)),
+    "reference": Topic("reference", t.ReferenceTrajectory, "pub", "missions", ("controller",)),
+    "controller_status": Topic("controller/status", t.ControllerStatus, "pub", "controller", ("missions",)),
+    "controller_engage": Topic("controller/cmd/engage", t.ControllerEngageRequest, "service", "missions", ("controller",)),
+    # bridge -> everyone (FCU telemetry)
+    "fcu_state": Topic("fcu/state", t.FcuState, "pub", "bridge", ("missions", "controller")),
+    "fcu_attitude": Topic("fcu/attitude", t.FcuAttitude, "pub", "bridge", ("controller", "missions")),
+    "fcu_local_position": Topic("fcu/local_position", t.FcuLocalPosition, "pub", "bridge", ("missions",)),
+    "fcu_statustext": Topic("fcu/statustext", t.StatusText, "pub", "bridge", ("missions",)),
+    "fcu_command_ack": Topic("fcu/command_ack", t.CommandAck, "pub", "bridge", ("missions",)),
+    # vehicle services served by the bridge
+    "fcu_cmd_arm": Topic("fcu/cmd/arm", t.ArmRequest, "service", "missions", ("bridge",)),
+    "fcu_cmd_mode": Topic("fcu/cmd/mode", t.SetModeRequest, "service", "missions", ("bridge",)),
+    "fcu_cmd_takeoff": Topic("fcu/cmd/takeoff", t.TakeoffRequest, "service", "missions", ("bridge",)),
+    "fcu_cmd_land": Topic("fcu/cmd/land", t.EmptyRequest, "service", "missions", ("bridge",)),
+    "fcu_cmd_hold": Topic("fcu/cmd/hold", t.EmptyRequest, "service", "missions", ("bridge",)),
+    "fcu_cmd_param": Topic("fcu/cmd/param", t.ParamRequest, "service", "missions", ("bridge",)),
+    "fcu_cmd_offboard": Topic("fcu/cmd/offboard", t.OffboardRequest, "service", "missions", ("bridge",)),
+    # the run's clock
+    "clock": Topic("clock", t.Clock, "pub", "sitl (hardware: mocap adapter)", ("controller", "bridge", "missions")),
+}
+
+
+def vehicle_name_for_instance(vehicle: str, instance: int) -> str:
+    """Instance 0 keeps the configured name; instance N > 0 appends ``-N``.
+
+    This is how ``--instance N`` keeps several stacks apart on one Zenoh network.
+    """
+    if instance < 0:
+        raise ValueError(f"instance must be >= 0, got {instance}")
+    return vehicle if instance == 0 else f"{vehicle}-{instance}"
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one vehicle: ``Keys("uam1").mocap == "uam/uam1/mocap"``."""
+
+    vehicle: str
+
+    def __post_init__(self) -> None:
+        if not _VEHICLE_RE.match(self.vehicle):
+            raise ValueError(f"vehicle name {self.vehicle!r} must match {_VEHICLE_RE.pattern} (it becomes a Zenoh key chunk)")
+
+    @property
+    def prefix(self) -> str:
+        return f"uam/{self.vehicle}"
+
+    def key(self, topic: str) -> str:
+        try:
+            return f"{self.prefix}/{TOPICS[topic].suffix}"
+        except KeyError:
+            raise KeyError(f"unknown topic {topic!r}; known: {', '.join(sorted(TOPICS))}") from None
+
+    def all_keys(self) -> dict[str, str]:
+        return {name: self.key(name) for name in TOPICS}
+
+    def __getattr__(self, name: str) -> str:
+        # Keys("uam1").setpoint_attitude -> "uam/uam1/setpoint/attitude"
+        if name in TOPICS:
+            return self.key(name)
+        raise AttributeError(name)

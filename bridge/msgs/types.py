@@ -1,0 +1,374 @@
+"""Every message type that crosses a process boundary on Zenoh.
+
+Each message is a frozen, typed record with ``t_us`` (sample time in µs on the
+run's clock: the sim clock in SITL, the mocap clock on hardware) and ``seq``
+(per-publisher counter), a ``TYPE_ID`` and a ``VERSION``. Units and frames are
+in the field names: world ENU, body FLU, quaternions w-first, SI units.
+
+Changing the meaning or layout of a field means bumping that type's VERSION:
+decoders refuse other versions with a clear error (see codec.py).
+
+This module imports neither zenoh nor pymavlink, so any package may use it.
+Where each message is produced and consumed is listed in keys.py.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Annotated, ClassVar
+
+import msgspec
+
+Vec3 = tuple[float, float, float]
+QuatWxyz = tuple[float, float, float, float]
+TimeUs = Annotated[int, msgspec.Meta(ge=0)]
+Seq = Annotated[int, msgspec.Meta(ge=0)]
+
+
+class Message(msgspec.Struct, frozen=True, array_like=True):
+    """Base of all Zenoh messages (never sent itself)."""
+
+    TYPE_ID: ClassVar[int] = 0
+    VERSION: ClassVar[int] = 0
+
+
+# ------------------------------------------------------------------ enums
+class ControllerKind(str, enum.Enum):
+    DNN_RISE = "dnn-rise"
+    RISE = "rise"  # ablation: RISE with the DNN feedforward switched off
+    PD = "pd"  # the paper's baseline
+    EXTERNAL = "external"  # anything else (a ground-station script, a test)
+
+
+class LandedState(enum.IntEnum):
+    """Same numbering as MAVLink MAV_LANDED_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class ReferenceKind(str, enum.Enum):
+    HOLD = "hold"  # p_d = origin
+    FIGURE8 = "figure8"  # the paper's Experiment 1, shifted by origin
+    SPIRAL = "spiral"  # the paper's Experiment 2, shifted by origin
+    MIN_JERK = "min_jerk"  # origin -> target over duration_s
+
+
+class ServiceResult(str, enum.Enum):
+    OK = "ok"
+    DENIED = "denied"  # the vehicle refused (reason says why)
+    TIMEOUT = "timeout"  # no answer from the FCU in time
+    ERROR = "error"  # malformed request or internal failure
+
+
+class Pacing(str, enum.Enum):
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
+# ---------------------------------------------------------- world sensing
+class MocapSample(Message, frozen=True, array_like=True):
+    """6-DOF motion-capture body pose (Qualisys-like), ENU/FLU."""
+
+    TYPE_ID: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    pos_enu_m: Vec3
+    vel_enu_mps: Vec3
+    q_enu_flu_wxyz: QuatWxyz
+    valid: bool  # False while the body is not tracked (a dropout)
+    residual_m: float = 0.0  # tracking residual as reported by the mocap system
+
+
+class ArmJointState(msgspec.Struct, frozen=True, array_like=True):
+    """One arm: shoulder pitch, elbow pitch, elbow roll, then the claw."""
+
+    joint_pos_rad: Vec3
+    joint_vel_radps: Vec3
+    claw_pos_rad: float
+    claw_vel_radps: float
+
+
+class JointState(Message, frozen=True, array_like=True):
+    """Encoder readings of both arms (arm 1 = right, arm 2 = left, as the paper)."""
+
+    TYPE_ID: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    right: ArmJointState
+    left: ArmJointState
+
+
+class ArmJointCommand(msgspec.Struct, frozen=True, array_like=True):
+    joint_pos_rad: Vec3
+    max_vel_radps: float = 0.0  # 0: the servo's own profile velocity limit
+
+
+class JointCommand(Message, frozen=True, array_like=True):
+    """Position targets for the three joints of each arm."""
+
+    TYPE_ID: ClassVar[int] = 3
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    right: ArmJointCommand
+    left: ArmJointCommand
+
+
+class GripperCommand(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 4
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    right_claw_closed: bool
+    left_claw_closed: bool
+
+
+# --------------------------------------------------------------- control
+class AttitudeSetpoint(Message, frozen=True, array_like=True):
+    """Desired attitude and collective thrust (newtons, not normalized).
+
+    The bridge maps thrust_n to MAVLink's normalized thrust with the vehicle's
+    thrust model. t_us is the time of the mocap sample it answers.
+    """
+
+    TYPE_ID: ClassVar[int] = 5
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    q_enu_flu_wxyz: QuatWxyz
+    thrust_n: float
+    controller: ControllerKind
+    body_rate_ff_flu_radps: Vec3 | None = None
+
+
+class ReferenceTrajectory(Message, frozen=True, array_like=True):
+    """A reference the controller evaluates exactly: p_d(t) = f(kind, t - t0).
+
+    FIGURE8 and SPIRAL are the paper's formulas plus origin_enu_m; MIN_JERK
+    goes from origin_enu_m to target_enu_m in duration_s; HOLD stays at origin.
+    """
+
+    TYPE_ID: ClassVar[int] = 6
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    kind: ReferenceKind
+    t0_us: TimeUs
+    origin_enu_m: Vec3
+    target_enu_m: Vec3 = (0.0, 0.0, 0.0)
+    duration_s: float = 0.0
+    yaw_enu_rad: float = 0.0
+
+
+class ControllerStatus(Message, frozen=True, array_like=True):
+    """What the controller computed for its last sample, and why it stopped if so."""
+
+    TYPE_ID: ClassVar[int] = 7
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    controller: ControllerKind
+    engaged: bool
+    e1_m: Vec3
+    e2_mps: Vec3
+    mu_n: Vec3
+    rise_integral_n: Vec3
+    fd_hat_n: Vec3
+    u_c_n: Vec3
+    layer_weight_norms: tuple[float, ...]
+    projection_active: tuple[bool, ...]
+    thrust_saturated: bool
+    tilt_saturated: bool
+    rejected_samples: Annotated[int, msgspec.Meta(ge=0)]
+    stale_reason: str = ""  # empty while inputs are fresh
+
+
+class ControllerEngageRequest(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 8
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    engage: bool
+
+
+# ------------------------------------------------------------- FCU side
+class FcuState(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 10
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    connected: bool
+    armed: bool
+    mode: str  # PX4 name: "OFFBOARD", "AUTO.LOITER", ...
+    landed_state: LandedState
+    system_status: int  # MAV_STATE
+    battery_voltage_v: float
+    battery_remaining_frac: float  # 0..1, NaN if unknown
+
+
+class FcuAttitude(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 11
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    q_enu_flu_wxyz: QuatWxyz
+    body_rate_flu_radps: Vec3
+
+
+class FcuLocalPosition(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 12
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    pos_enu_m: Vec3
+    vel_enu_mps: Vec3
+
+
+class StatusText(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 13
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    severity: Annotated[int, msgspec.Meta(ge=0, le=7)]  # MAV_SEVERITY
+    text: str
+
+
+class CommandAck(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 14
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    command: int  # MAV_CMD
+    result: int  # MAV_RESULT
+    result_name: str
+
+
+# --------------------------------------------------- vehicle services
+class ArmRequest(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 20
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    arm: bool
+
+
+class SetModeRequest(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 21
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    mode: str  # PX4 name
+
+
+class TakeoffRequest(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 22
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    altitude_m: float  # above the take-off point
+
+
+class EmptyRequest(Message, frozen=True, array_like=True):
+    """For services without arguments (land, hold)."""
+
+    TYPE_ID: ClassVar[int] = 23
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+
+
+class ParamRequest(Message, frozen=True, array_like=True):
+    """Get (value None) or set (value given) one FCU parameter."""
+
+    TYPE_ID: ClassVar[int] = 24
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    name: Annotated[str, msgspec.Meta(min_length=1, max_length=16)]
+    value: float | None = None
+    is_int: bool = False
+
+
+class OffboardRequest(Message, frozen=True, array_like=True):
+    TYPE_ID: ClassVar[int] = 25
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    engage: bool
+
+
+class ServiceReply(Message, frozen=True, array_like=True):
+    """Every service request gets exactly one of these."""
+
+    TYPE_ID: ClassVar[int] = 30
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    result: ServiceResult
+    reason: str = ""
+    mav_result: int = -1  # MAV_RESULT when the FCU answered, else -1
+    value: float | None = None  # e.g. a parameter value
+
+
+# ---------------------------------------------------------------- clock
+class Clock(Message, frozen=True, array_like=True):
+    """The run's clock as the time source publishes it."""
+
+    TYPE_ID: ClassVar[int] = 40
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    pacing: Pacing
+    speed_factor: float
+
+
+ALL_MESSAGE_TYPES: tuple[type[Message], ...] = (
+    MocapSample,
+    JointState,
+    JointCommand,
+    GripperCommand,
+    AttitudeSetpoint,
+    ReferenceTrajectory,
+    ControllerStatus,
+    ControllerEngageRequest,
+    FcuState,
+    FcuAttitude,
+    FcuLocalPosition,
+    StatusText,
+    CommandAck,
+    ArmRequest,
+    SetModeRequest,
+    TakeoffRequest,
+    EmptyRequest,
+    ParamRequest,
+    OffboardRequest,
+    ServiceReply,
+    Clock,
+)

@@ -1,0 +1,12 @@
+# The real vehicle: same vehicle, gains and scenario as sitl.yaml; only the
+# endpoints and the data sources change (a test pins that nothing else does).
+extends: sitl.yaml
+
+bridge:
+  fcu_url: "serial:///dev/ttyACM0:921600"   # PixHawk over USB
+  gcs_urls: ["udp-b://@:14550"]             # QGroundControl on the LAN
+
+sources:
+  mocap: qualisys
+  joints: dynamixel
+  clock: mocap

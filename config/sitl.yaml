@@ -1,0 +1,122 @@
+# uam-sitl default configuration: the paper's vehicle and gains in simulation.
+# Every key is optional (the code carries the same defaults; a test pins that
+# this file and the defaults agree). Override any key from the command line:
+#   uam fly figure8 --set scenario.wind_enu_mps=[1,0,0] --set scenario.seed=3
+# Units and frames are in the key names (ENU world, FLU body).
+
+vehicle:
+  name: uam1
+  mass_kg: 4.85               # m_t, whole system with both arms (paper Sec. V)
+  gravity_mps2: 9.8           # the paper's g
+  body_inertia_kgm2: [0.075, 0.075, 0.13]
+  rotor:                      # quad-X, thrust-to-weight ~2
+    count: 4
+    max_thrust_n: 23.8        # per rotor
+    arm_length_m: 0.30
+    yaw_moment_per_thrust_m: 0.016
+    motor_time_constant_s: 0.03
+    thrust_model_factor: 1.0  # PX4 THR_MDL_FAC
+  drag:                       # F_f(v) = linear*v + quadratic*v|v|
+    linear_n_per_mps: [0.25, 0.25, 0.35]
+    quadratic_n_per_mps2: [0.10, 0.10, 0.15]
+
+arms:                         # paper Sec. II and Table I
+  l1_m: 0.15
+  l2_m: 0.05
+  l3_m: 0.17
+  shoulder_pitch: {mass_kg: 0.165, stall_torque_nm: 12.9, model: XM540-W270}
+  elbow_pitch: {mass_kg: 0.082, stall_torque_nm: 4.8, model: XM430-W350}
+  elbow_roll: {mass_kg: 0.082, stall_torque_nm: 4.8, model: XM430-W350}
+  claw: {mass_kg: 0.0546, stall_torque_nm: 1.5, model: AX-12A}
+  link_mass_kg: [0.040, 0.015, 0.045]   # not in the paper
+  mount_right_flu_m: [0.05, -0.12, -0.08]
+  mount_left_flu_m: [0.05, 0.12, -0.08]
+  encoder_ticks_per_rev: 4096
+  max_joint_speed_radps: 4.0
+
+payload:                      # the rod of Experiment 3
+  length_m: 0.40
+  grasp_separation_m: 0.24
+  grasp_tolerance_m: 0.03
+  start_stand_enu_m: [0.0, 0.0, 0.30]
+  target_stand_enu_m: [1.0, 0.5, 0.30]
+  stand_radius_m: 0.10
+
+controller:
+  kind: dnn-rise              # dnn-rise | rise (DNN off) | pd (paper's baseline)
+  preset: default             # default: largest stable Gamma; paper: Gamma_i = 2e6 I
+  rise: {ks: [10.0, 10.0, 14.5], k1: 0.69, k2: 0.5, b1: [4.0, 4.0, 4.0]}
+  dnn:
+    input_size: 3             # N0
+    hidden_sizes: [4, 4, 4]   # N1..N3
+    output_size: 3
+    activation: sigmoid
+    gamma: null               # per layer; null takes the preset
+    weight_bound_sq: 25.0     # bound on ||V_i||_F^2
+    init_std: 0.5
+    init_seed: 0
+  pd: {kp: [8.0, 8.0, 10.0], kd: [10.0, 10.0, 13.0]}
+  limits: {max_tilt_deg: 35.0, min_thrust_n: 2.0, max_thrust_n: 85.0}
+  mocap_stale_ms: 100.0
+  joints_stale_ms: 200.0
+
+scenario:                     # every disturbance of the run, seeded
+  seed: 0
+  wind_enu_mps: [0.0, 0.0, 0.0]
+  gust_std_mps: 0.2
+  mass_scale: 1.0             # true mass / nominal; the controller keeps nominal
+  payload_mass_kg: 0.3
+  mocap_rate_hz: 100.0
+  mocap_latency_ms: 5.0
+  mocap_noise_m: 0.0005
+  mocap_dropout_prob: 0.0
+  setpoint_latency_ms: 10.0   # the paper's Wi-Fi link
+  arm_motion: null            # null: per mission (periodic | none | grasp)
+  imu_gyro_noise_radps: 0.003
+  imu_accel_noise_mps2: 0.03
+
+# ---- endpoints and sources: the only sections hardware.yaml changes ----
+sitl:
+  physics_rate_hz: 1000.0
+  imu_rate_hz: 250.0
+  position_source: vision     # vision (mocap via the bridge, as the paper's lab) | gps
+  system_id: 1
+  origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
+  gcs_link: {local_port: 18570, remote_port: 14550, remote_host: 127.0.0.1}
+  api_link: {local_port: 14580, remote_port: 14540, remote_host: 127.0.0.1}
+  onboard_link: {local_port: 14280, remote_port: 14030, remote_host: 127.0.0.1}
+  signing_key_hex: null
+
+bridge:
+  fcu_url: "udp://:14030@127.0.0.1:14280"
+  gcs_urls: []
+  api_urls: []
+  system_id: 1
+  component_id: 191           # MAV_COMP_ID_ONBOARD_COMPUTER
+  target_system_id: 1
+  target_component_id: 1
+  vision_rate_hz: 50.0
+  vision_position_std_m: 0.005
+  vision_angle_std_rad: 0.01
+  setpoint_timeout_s: 0.3
+  heartbeat_timeout_s: 3.0
+  stream_rates_hz:
+    ATTITUDE_QUATERNION: 100.0
+    LOCAL_POSITION_NED: 50.0
+    EXTENDED_SYS_STATE: 5.0
+    SYS_STATUS: 2.0
+    BATTERY_STATUS: 1.0
+  signing_key_hex: null
+
+zenoh:
+  mode: peer
+  listen: []
+  connect: []
+  multicast_scouting: false
+  gossip_scouting: true
+  config_file: null
+
+sources:
+  mocap: sitl
+  joints: sitl
+  clock: sim

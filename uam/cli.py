@@ -1,0 +1,50 @@
+"""The ``uam`` command line: one console script, one subcommand per job.
+
+Subcommands register themselves in SUBCOMMANDS below; only what exists is
+listed by ``uam --help``. Each subcommand module exposes ``add_arguments(parser)``
+and ``run(args) -> int`` and does its own imports, so that ``uam --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# name -> (module, one-line help). Later subcommands (sitl, bridge, controller,
+# mission, fly, compare) are added here as their issues land.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "config": ("uam.commands.config_cmd", "print or check the resolved configuration"),
+    "keys": ("uam.commands.keys_cmd", "list the Zenoh keys, their message types, producers and consumers"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="uam",
+        description="uam-sitl: software-in-the-loop flight stack for a dual-arm aerial manipulator (DNN-RISE).",
+    )
+    from uam import __version__
+
+    parser.add_argument("--version", action="version", version=f"uam-sitl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    return int(args._run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

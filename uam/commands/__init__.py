@@ -1,0 +1,1 @@
+"""One module per ``uam`` subcommand (see uam/cli.py)."""

@@ -1,0 +1,21 @@
+"""The root configuration object: one frozen section per concern."""
+
+from __future__ import annotations
+
+from uam.config.base import Section
+from uam.config.controller import ControllerConfig
+from uam.config.links import BridgeConfig, SitlConfig, SourcesConfig, ZenohConfig
+from uam.config.scenario import ScenarioConfig
+from uam.config.vehicle import ArmsConfig, PayloadConfig, VehicleConfig
+
+
+class UamConfig(Section):
+    vehicle: VehicleConfig = VehicleConfig()
+    arms: ArmsConfig = ArmsConfig()
+    payload: PayloadConfig = PayloadConfig()
+    controller: ControllerConfig = ControllerConfig()
+    scenario: ScenarioConfig = ScenarioConfig()
+    sitl: SitlConfig = SitlConfig()
+    bridge: BridgeConfig = BridgeConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    sources: SourcesConfig = SourcesConfig()

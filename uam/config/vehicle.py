@@ -1,0 +1,106 @@
+"""Vehicle, dual-arm manipulator and rod payload parameters (paper Section V, Table I)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from pydantic import Field, model_validator
+
+from uam.config.base import NonNegativeFloat, NonNegativeVec3, PositiveFloat, PositiveVec3, Section, Vec3
+
+
+class RotorConfig(Section):
+    """Quad-X rotors. Thrust-to-weight ≈ 2 at the paper's 4.85 kg."""
+
+    count: Annotated[int, Field(ge=4, le=8)] = 4
+    max_thrust_n: Annotated[float, Field(gt=0.0, le=200.0)] = 23.8  # per rotor
+    arm_length_m: Annotated[float, Field(gt=0.05, le=2.0)] = 0.30  # hub to rotor
+    yaw_moment_per_thrust_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.016
+    motor_time_constant_s: Annotated[float, Field(gt=0.0, le=0.5)] = 0.03
+    # PX4 THR_MDL_FAC: motor command -> thrust curve (0 linear, 1 quadratic).
+    thrust_model_factor: Annotated[float, Field(ge=0.0, le=1.0)] = 1.0
+
+
+class DragConfig(Section):
+    """Body friction F_f(ṗ) = linear ⊙ v + quadratic ⊙ v|v| (paper's F_f, world axes)."""
+
+    linear_n_per_mps: NonNegativeVec3 = (0.25, 0.25, 0.35)
+    quadratic_n_per_mps2: NonNegativeVec3 = (0.10, 0.10, 0.15)
+
+
+class VehicleConfig(Section):
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")] = "uam1"
+    mass_kg: Annotated[float, Field(gt=0.5, le=50.0)] = 4.85  # m_t, whole system with both arms
+    gravity_mps2: Annotated[float, Field(gt=9.0, lt=10.5)] = 9.8  # the paper's g
+    body_inertia_kgm2: PositiveVec3 = (0.075, 0.075, 0.13)  # diagonal, FLU, bare body
+    rotor: RotorConfig = RotorConfig()
+    drag: DragConfig = DragConfig()
+
+    @property
+    def max_total_thrust_n(self) -> float:
+        return self.rotor.count * self.rotor.max_thrust_n
+
+    def thrust_n_to_normalized(self, thrust_n: float) -> float:
+        """Collective thrust in N -> MAVLink normalized thrust 0..1.
+
+        PX4's allocator makes the normalized collective thrust proportional to
+        force (THR_MDL_FAC linearizes the motor curve), so the model is linear
+        in the vehicle's maximum total thrust. The SITL airframe is built from
+        the same numbers.
+        """
+        return min(1.0, max(0.0, thrust_n / self.max_total_thrust_n))
+
+    def normalized_to_thrust_n(self, thrust_norm: float) -> float:
+        return min(1.0, max(0.0, thrust_norm)) * self.max_total_thrust_n
+
+    @model_validator(mode="after")
+    def _can_hover(self) -> "VehicleConfig":
+        weight = self.mass_kg * self.gravity_mps2
+        if self.max_total_thrust_n < 1.2 * weight:
+            raise ValueError(
+                f"rotor.count * rotor.max_thrust_n = {self.max_total_thrust_n:.1f} N must be at least "
+                f"1.2 x the weight {weight:.1f} N to hover with margin"
+            )
+        return self
+
+
+class ServoConfig(Section):
+    mass_kg: PositiveFloat
+    stall_torque_nm: PositiveFloat
+    model: str
+
+
+class ArmsConfig(Section):
+    """Two 3-DOF arms (shoulder pitch, elbow pitch, elbow roll) with claws, paper Section II."""
+
+    l1_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
+    l2_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    l3_m: Annotated[float, Field(gt=0.0, le=1.0)] = 0.17
+    # Table I of the paper.
+    shoulder_pitch: ServoConfig = ServoConfig(mass_kg=0.165, stall_torque_nm=12.9, model="XM540-W270")
+    elbow_pitch: ServoConfig = ServoConfig(mass_kg=0.082, stall_torque_nm=4.8, model="XM430-W350")
+    elbow_roll: ServoConfig = ServoConfig(mass_kg=0.082, stall_torque_nm=4.8, model="XM430-W350")
+    claw: ServoConfig = ServoConfig(mass_kg=0.0546, stall_torque_nm=1.5, model="AX-12A")
+    # Link structure masses (not in the paper): L1, L2, L3 links of one arm.
+    link_mass_kg: NonNegativeVec3 = (0.040, 0.015, 0.045)
+    # Shoulder positions in the body frame (FLU): right arm at -y, left at +y, below the body.
+    mount_right_flu_m: Vec3 = (0.05, -0.12, -0.08)
+    mount_left_flu_m: Vec3 = (0.05, 0.12, -0.08)
+    encoder_ticks_per_rev: Annotated[int, Field(ge=256, le=1_048_576)] = 4096  # Dynamixel
+    max_joint_speed_radps: Annotated[float, Field(gt=0.0, le=20.0)] = 4.0
+
+    @property
+    def mass_per_arm_kg(self) -> float:
+        servos = self.shoulder_pitch.mass_kg + self.elbow_pitch.mass_kg + self.elbow_roll.mass_kg + self.claw.mass_kg
+        return servos + sum(self.link_mass_kg)
+
+
+class PayloadConfig(Section):
+    """The rod of Experiment 3 and its two stands (world ENU)."""
+
+    length_m: Annotated[float, Field(gt=0.05, le=2.0)] = 0.40
+    grasp_separation_m: Annotated[float, Field(gt=0.02, le=2.0)] = 0.24  # distance between the two grasp points
+    grasp_tolerance_m: Annotated[float, Field(gt=0.0, le=0.2)] = 0.03
+    start_stand_enu_m: Vec3 = (0.0, 0.0, 0.30)  # rod centre when resting on the start stand
+    target_stand_enu_m: Vec3 = (1.0, 0.5, 0.30)
+    stand_radius_m: NonNegativeFloat = 0.10
