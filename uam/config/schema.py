@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from uam.config.base import Section
 from uam.config.controller import ControllerConfig
-from uam.config.links import BridgeConfig, SitlConfig, SourcesConfig, ZenohConfig
+from uam.config.bridge import BridgeConfig
+from uam.config.links import SourcesConfig, ZenohConfig
+from uam.config.sitl import SitlConfig
 from uam.config.scenario import ScenarioConfig
 from uam.config.vehicle import ArmsConfig, PayloadConfig, VehicleConfig
 
