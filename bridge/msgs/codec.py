@@ -57,7 +57,18 @@ def encode(msg: Message) -> bytes:
 
 def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
     """Decode a payload that must hold a message of type ``cls``."""
-    data = bytes(payload)
+    header = _HEADERS.get(cls)
+    if header is not None and isinstance(payload, bytes) and payload.startswith(header):
+        # Fast path (the common case): right type and version, no copies.
+        try:
+            return _DECODERS[cls].decode(memoryview(payload)[HEADER_LEN:])
+        except msgspec.MsgspecError as exc:
+            raise MessageDecodeError(cls.__name__, str(exc)) from None
+    return _decode_checked(cls, bytes(payload))
+
+
+def _decode_checked(cls: type[M], data: bytes) -> M:
+    """Slow path: say exactly what is wrong with the header."""
     name = cls.__name__
     if len(data) < HEADER_LEN:
         raise MessageDecodeError(name, f"payload of {len(data)} bytes is shorter than the {HEADER_LEN}-byte header")

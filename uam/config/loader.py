@@ -114,11 +114,15 @@ def _read_with_extends(file_path: Path, depth: int) -> tuple[dict[str, Any], dic
 def _merge(into: dict[str, Any], new: Mapping[str, Any], origins: dict[str, str], source: str, prefix: str) -> None:
     for key, value in new.items():
         dotted = f"{prefix}{key}"
-        if isinstance(value, Mapping) and isinstance(into.get(key), dict):
+        if isinstance(value, Mapping):
+            # Recurse so that every leaf remembers the file that set it.
+            if not isinstance(into.get(key), dict):
+                into[key] = {}
+                origins[dotted] = source
             _merge(into[key], value, origins, source, prefix=f"{dotted}.")
         else:
             into[key] = _deep_copy(value)
-        origins[dotted] = source
+            origins[dotted] = source
 
 
 def _deep_copy(value: Any) -> Any:

@@ -1,0 +1,39 @@
+"""The `uam` console script as a user runs it (a real subprocess)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+from uam.cli import SUBCOMMANDS
+
+
+def run_uam(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "uam.cli", *args], capture_output=True, text=True, timeout=60)
+
+
+def test_help_lists_exactly_the_registered_subcommands():
+    out = run_uam("--help")
+    assert out.returncode == 0
+    for name in SUBCOMMANDS:
+        assert f"    {name}" in out.stdout
+    listed = [m.group(1) for m in re.finditer(r"^    (\S+)", out.stdout, flags=re.M)]
+    assert sorted(set(listed)) == sorted(SUBCOMMANDS)
+
+
+def test_config_check_reports_bad_values_and_exits_2():
+    out = run_uam("config", "--check", "--set", "scenario.mass_scale=7")
+    assert out.returncode == 2
+    assert "scenario.mass_scale" in out.stderr and "0.5 <= value <= 2.0" in out.stderr
+
+
+def test_config_prints_resolved_yaml_with_overrides():
+    out = run_uam("config", "--seed", "5")
+    assert out.returncode == 0 and "seed: 5" in out.stdout
+
+
+def test_keys_lists_every_topic_for_an_instance():
+    out = run_uam("keys", "--instance", "2")
+    assert out.returncode == 0
+    assert "uam/uam1-2/mocap" in out.stdout and "uam/uam1-2/setpoint/attitude" in out.stdout

@@ -1,0 +1,120 @@
+"""Frames module: round trips (property-based) and known rotations."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uam import frames as f
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
+vec3 = st.tuples(finite, finite, finite)
+unit_quat = (
+    st.tuples(*(st.floats(-1.0, 1.0) for _ in range(4)))
+    .filter(lambda q: f.quat_norm(q) > 1e-3)
+    .map(f.quat_normalize)
+)
+angles = st.tuples(
+    st.floats(-math.pi + 1e-3, math.pi - 1e-3),
+    st.floats(-math.pi / 2 + 1e-2, math.pi / 2 - 1e-2),
+    st.floats(-math.pi + 1e-3, math.pi - 1e-3),
+)
+
+
+def close(a, b, tol=1e-9):
+    return bool(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float), atol=tol, rtol=0))
+
+
+def same_rotation(qa, qb, tol=1e-9):
+    return close(f.quat_to_rotmat(qa), f.quat_to_rotmat(qb), tol)
+
+
+@given(vec3)
+def test_enu_ned_round_trip(v):
+    assert f.ned_to_enu(f.enu_to_ned(v)) == tuple(float(x) for x in v)
+
+
+@given(vec3)
+def test_flu_frd_round_trip(v):
+    assert f.frd_to_flu(f.flu_to_frd(v)) == tuple(float(x) for x in v)
+
+
+@given(unit_quat)
+def test_attitude_round_trip(q):
+    back = f.q_ned_frd_to_q_enu_flu(f.q_enu_flu_to_q_ned_frd(q))
+    assert same_rotation(back, q)
+
+
+@given(unit_quat)
+def test_quat_matrix_round_trip(q):
+    assert same_rotation(f.rotmat_to_quat(f.quat_to_rotmat(q)), q)
+    r = f.quat_to_rotmat(q)
+    assert close(r @ r.T, np.eye(3), 1e-9) and abs(np.linalg.det(r) - 1.0) < 1e-9
+
+
+@given(unit_quat, vec3)
+def test_attitude_conversion_commutes_with_vector_conversion(q_enu_flu, v_flu):
+    # Rotating a body vector in ENU/FLU and converting the result to NED equals
+    # converting both the attitude and the vector first: the frames agree.
+    v_enu = f.quat_rotate(q_enu_flu, v_flu)
+    v_ned_direct = f.enu_to_ned(v_enu)
+    v_ned_via = f.quat_rotate(f.q_enu_flu_to_q_ned_frd(q_enu_flu), f.flu_to_frd(v_flu))
+    assert close(v_ned_direct, v_ned_via, 1e-6 * (1 + max(abs(x) for x in v_flu)))
+
+
+@given(unit_quat, vec3)
+def test_quat_rotate_matches_matrix(q, v):
+    assert close(f.quat_rotate(q, v), f.quat_to_rotmat(q) @ np.array(v), 1e-6 * (1 + max(abs(x) for x in v)))
+
+
+@settings(max_examples=300)
+@given(angles)
+def test_euler_round_trip(rpy):
+    back = f.quat_to_euler_zyx(f.euler_zyx_to_quat(*rpy))
+    assert close(back, rpy, 1e-7)
+
+
+@given(st.floats(-20.0, 20.0))
+def test_yaw_round_trip(yaw):
+    assert abs(f.wrap_pi(f.yaw_ned_to_enu(f.yaw_enu_to_ned(yaw)) - yaw)) < 1e-9
+
+
+# ---------------------------------------------------------- known answers
+def test_level_attitude_facing_east_in_enu_is_yaw_90_in_ned():
+    q_ned = f.q_enu_flu_to_q_ned_frd((1.0, 0.0, 0.0, 0.0))  # body x along east
+    roll, pitch, yaw = f.quat_to_euler_zyx(q_ned)
+    assert abs(roll) < 1e-12 and abs(pitch) < 1e-12 and abs(yaw - math.pi / 2) < 1e-12
+
+
+def test_facing_north_is_yaw_zero_in_ned_and_90_in_enu():
+    q_enu = f.euler_zyx_to_quat(0.0, 0.0, math.pi / 2)
+    assert close(f.quat_rotate(q_enu, (1.0, 0.0, 0.0)), (0.0, 1.0, 0.0))  # nose points north
+    assert abs(f.quat_to_euler_zyx(f.q_enu_flu_to_q_ned_frd(q_enu))[2]) < 1e-12
+
+
+def test_known_vectors():
+    assert f.enu_to_ned((1.0, 2.0, 3.0)) == (2.0, 1.0, -3.0)  # east, north, up -> north, east, down
+    assert f.flu_to_frd((1.0, 2.0, 3.0)) == (1.0, -2.0, -3.0)
+    q = f.quat_from_axis_angle((0.0, 0.0, 1.0), math.pi / 2)  # +90 deg about z
+    assert close(f.quat_rotate(q, (1.0, 0.0, 0.0)), (0.0, 1.0, 0.0))
+    assert close(f.quat_to_rotmat(q), [[0, -1, 0], [1, 0, 0], [0, 0, 1]])
+
+
+def test_nose_up_pitch_in_flu_is_nose_up_in_frd():
+    # Pitching the nose up: in FLU that is a negative rotation about +y (left).
+    q_enu = f.euler_zyx_to_quat(0.0, -0.2, 0.0)
+    nose_enu = f.quat_rotate(q_enu, (1.0, 0.0, 0.0))
+    assert nose_enu[2] > 0  # nose points up
+    pitch_ned = f.quat_to_euler_zyx(f.q_enu_flu_to_q_ned_frd(q_enu))[1]
+    assert abs(pitch_ned - 0.2) < 1e-12  # PX4: positive pitch is nose up
+
+
+def test_normalize_refuses_zero_and_nan():
+    import pytest
+
+    for bad in [(0.0, 0.0, 0.0, 0.0), (math.nan, 0.0, 0.0, 1.0)]:
+        with pytest.raises(ValueError):
+            f.quat_normalize(bad)
