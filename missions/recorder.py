@@ -1,0 +1,100 @@
+"""Record Zenoh messages into an MCAP file (one channel per key, viewable in Foxglove).
+
+Messages are stored as JSON objects with their field names (msgspec structs are
+array-like on the wire; the log spells the names out so a viewer needs no
+schema knowledge), with a JSON Schema per message type. log_time is the
+message's ``t_us`` on the run's clock, publish_time the order of arrival.
+
+The recorder itself is pure: give it (key, payload) pairs; a Zenoh wrapper
+feeds it from a wildcard subscription mailbox.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+from pathlib import Path
+from typing import IO, Any
+
+import msgspec
+from mcap.writer import Writer
+
+from bridge.msgs import Message, MessageDecodeError, decode_any
+
+_JSON_TYPES = {bool: "boolean", int: "integer", float: "number", str: "string"}
+
+
+def message_to_dict(msg: Any) -> Any:
+    """Named-field JSON-ready form of a message (recursive)."""
+    if isinstance(msg, msgspec.Struct):
+        return {name: message_to_dict(getattr(msg, name)) for name in msg.__struct_fields__}
+    if isinstance(msg, enum.Enum):
+        return msg.value
+    if isinstance(msg, tuple | list):
+        return [message_to_dict(v) for v in msg]
+    if isinstance(msg, float) and msg != msg:  # NaN is not JSON
+        return None
+    return msg
+
+
+def json_schema(cls: type[Message]) -> dict[str, Any]:
+    return {
+        "title": cls.__name__,
+        "type": "object",
+        "description": (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else "",
+        "properties": {name: {} for name in cls.__struct_fields__},
+    }
+
+
+class McapRecorder:
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._writer = Writer(self._stream)
+        self._writer.start(profile="", library="uam-sitl")
+        self._schemas: dict[type, int] = {}
+        self._channels: dict[str, int] = {}
+        self._count = 0
+        self.undecodable = 0
+
+    def write(self, key: str, payload: bytes) -> bool:
+        """Record one payload; undecodable ones are counted, not recorded."""
+        try:
+            msg = decode_any(payload)
+        except MessageDecodeError:
+            self.undecodable += 1
+            return False
+        cls = type(msg)
+        schema_id = self._schemas.get(cls)
+        if schema_id is None:
+            schema_id = self._writer.register_schema(
+                name=cls.__name__, encoding="jsonschema", data=json.dumps(json_schema(cls)).encode()
+            )
+            self._schemas[cls] = schema_id
+        channel_id = self._channels.get(key)
+        if channel_id is None:
+            channel_id = self._writer.register_channel(topic=key, message_encoding="json", schema_id=schema_id)
+            self._channels[key] = channel_id
+        self._count += 1
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=int(msg.t_us) * 1000,  # type: ignore[attr-defined]
+            publish_time=self._count,
+            data=json.dumps(message_to_dict(msg), allow_nan=False).encode(),
+            sequence=int(msg.seq) & 0xFFFFFFFF,  # type: ignore[attr-defined]
+        )
+        return True
+
+    @property
+    def messages(self) -> int:
+        return self._count
+
+    def close(self) -> None:
+        self._writer.finish()
+        self._stream.close()
+
+    def __enter__(self) -> "McapRecorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
