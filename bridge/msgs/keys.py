@@ -55,6 +55,7 @@ TOPICS: dict[str, Topic] = {
     "fcu_cmd_offboard": Topic("fcu/cmd/offboard", t.OffboardRequest, "service", "missions", ("bridge",)),
     # the run's clock
     "clock": Topic("clock", t.Clock, "pub", "sitl (hardware: mocap adapter)", ("controller", "bridge", "missions")),
+    "lockstep_ack": Topic("lockstep/ack", t.LockstepAck, "pub", "controller, bridge, missions", ("sitl",)),
 }
 
 

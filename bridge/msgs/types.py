@@ -349,6 +349,25 @@ class Clock(Message, frozen=True, array_like=True):
     speed_factor: float
 
 
+class LockstepAck(Message, frozen=True, array_like=True):
+    """A lockstep participant has fully reacted to the clock tick t_us (docs/lockstep.md).
+
+    In lockstep pacing the sitl does not advance past t_us until every
+    participant acked it. ``mavlink_sent`` is the number of MAVLink frames the
+    node has sent to the FCU so far, so that the sitl can wait until it has
+    read all of them from its sockets before advancing (UDP and Zenoh are not
+    ordered with respect to each other).
+    """
+
+    TYPE_ID: ClassVar[int] = 41
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    node: str  # "controller", "bridge", "mission"
+    mavlink_sent: Annotated[int, msgspec.Meta(ge=0)] = 0
+
+
 ALL_MESSAGE_TYPES: tuple[type[Message], ...] = (
     MocapSample,
     JointState,
@@ -371,4 +390,5 @@ ALL_MESSAGE_TYPES: tuple[type[Message], ...] = (
     OffboardRequest,
     ServiceReply,
     Clock,
+    LockstepAck,
 )
