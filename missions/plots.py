@@ -26,6 +26,7 @@ def plot_tracking(t_s: np.ndarray, pos_enu_m: np.ndarray, ref_enu_m: np.ndarray,
     err = np.linalg.norm(pos_enu_m - ref_enu_m, axis=1)
     axes[3].plot(t_s, err, "C3", lw=1.0)
     axes[3].set_ylabel("|e1| (m)")
+    axes[3].ticklabel_format(axis="y", useOffset=False)
     axes[3].set_xlabel("time (s)")
     axes[3].grid(alpha=0.3)
     fig.suptitle(title)
