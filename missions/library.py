@@ -1,0 +1,269 @@
+"""The mission library: the steps every mission is made of, over Zenoh only.
+
+A mission script reads like the flight it describes::
+
+    v.wait_connected(); v.arm(); v.takeoff(0.65); v.hold_for(3.0)
+    v.engage_controller(); v.start_offboard()
+    v.follow(reference, duration_s=40.0)
+    v.land(); v.wait_landed()
+
+Each step waits on the run's clock (``Clock`` messages: sim time in SITL, mocap
+time on hardware) with a timeout in that clock, and raises MissionAborted with
+a RunStatus and a reason when it cannot finish. In lockstep pacing the mission
+acknowledges every clock tick it has fully reacted to (docs/lockstep.md), so
+the sitl never runs ahead of a decision.
+
+Subscribes: clock, fcu_state, fcu_statustext, mocap, controller_status.
+Publishes: reference, joints_cmd, gripper_cmd, lockstep_ack.
+Calls: fcu_cmd_arm, fcu_cmd_mode, fcu_cmd_takeoff, fcu_cmd_land, fcu_cmd_hold,
+fcu_cmd_offboard, controller_engage.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import zenoh
+
+from bridge.msgs import (
+    ArmRequest,
+    Clock,
+    ControllerEngageRequest,
+    ControllerStatus,
+    EmptyRequest,
+    FcuState,
+    GripperCommand,
+    JointCommand,
+    Keys,
+    LandedState,
+    LockstepAck,
+    Message,
+    MocapSample,
+    OffboardRequest,
+    ReferenceTrajectory,
+    ServiceReply,
+    ServiceResult,
+    SetModeRequest,
+    StatusText,
+    TakeoffRequest,
+)
+from missions.results import RunStatus
+from uam.transport import Mailbox, TypedPublisher, call_service
+
+log = logging.getLogger(__name__)
+
+# Modes a failsafe switches to (PX4): seeing one of these while the mission did
+# not ask for it means the autopilot took over.
+FAILSAFE_MODES = ("AUTO.LOITER", "AUTO.LAND", "AUTO.RTL")
+
+
+class MissionAborted(Exception):
+    def __init__(self, status: RunStatus, reason: str) -> None:
+        super().__init__(f"{status.value}: {reason}")
+        self.status = status
+        self.reason = reason
+
+
+@dataclass
+class Telemetry:
+    """The latest of everything the mission listens to, updated once per tick."""
+
+    fcu: FcuState | None = None
+    mocap: MocapSample | None = None
+    controller: ControllerStatus | None = None
+    statustexts: list[StatusText] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """Per-step limits on the run's clock (s), and the wall-clock guard of one wait."""
+
+    connect_s: float = 10.0
+    arm_s: float = 5.0
+    takeoff_s: float = 20.0
+    land_s: float = 30.0
+    service_wall_s: float = 3.0
+    clock_wall_s: float = 10.0  # no Clock for this long (wall) = the chain is stuck
+
+
+class Vehicle:
+    """The mission's handle on one vehicle of the stack."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        lockstep: bool,
+        timeouts: Timeouts = Timeouts(),
+        on_tick: Callable[["Vehicle"], None] | None = None,
+    ) -> None:
+        self.keys = keys
+        self.lockstep = lockstep
+        self.timeouts = timeouts
+        self.telemetry = Telemetry()
+        self._session = session
+        self._on_tick = on_tick
+        self._wake = threading.Event()
+        self._clock = Mailbox(session, keys.clock, Clock, capacity=1024, wakeup=self._wake)
+        self._fcu = Mailbox(session, keys.fcu_state, FcuState, capacity=16, wakeup=self._wake)
+        self._text = Mailbox(session, keys.fcu_statustext, StatusText, capacity=64, wakeup=self._wake)
+        self._mocap = Mailbox(session, keys.mocap, MocapSample, capacity=1024, wakeup=self._wake)
+        self._ctrl = Mailbox(session, keys.controller_status, ControllerStatus, capacity=1024, wakeup=self._wake)
+        self._mailboxes = (self._clock, self._fcu, self._text, self._mocap, self._ctrl)
+        self._ref_pub = TypedPublisher(session, keys.reference, ReferenceTrajectory)
+        self._joints_pub = TypedPublisher(session, keys.joints_cmd, JointCommand)
+        self._gripper_pub = TypedPublisher(session, keys.gripper_cmd, GripperCommand)
+        self._ack_pub = TypedPublisher(session, keys.lockstep_ack, LockstepAck)
+        self._pending_ticks: list[Clock] = []
+        self._unacked_t_us: int | None = None
+        self.t_us = 0
+        self._seq = 0
+        self._expected_modes: set[str] = set()  # modes the mission itself asked for
+        self._last_mode: str | None = None
+
+    # ------------------------------------------------------------- clock
+    @property
+    def now_s(self) -> float:
+        return self.t_us * 1e-6
+
+    def tick(self) -> Clock:
+        """Ack the previous tick (lockstep), then wait for the next one and update telemetry."""
+        if self._unacked_t_us is not None and self.lockstep:
+            self._ack_pub.put(LockstepAck(t_us=self._unacked_t_us, seq=self._next_seq(), node="mission"))
+        self._unacked_t_us = None
+        deadline = time.monotonic() + self.timeouts.clock_wall_s
+        while not self._pending_ticks:
+            self._pending_ticks.extend(self._clock.drain())
+            if self._pending_ticks:
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise MissionAborted(RunStatus.TIMEOUT, f"no clock tick for {self.timeouts.clock_wall_s:.0f} s (wall)")
+            self._wake.wait(min(remaining, 0.1))
+            self._wake.clear()
+        tick = self._pending_ticks.pop(0)
+        self.t_us = tick.t_us
+        self._unacked_t_us = tick.t_us
+        self._update_telemetry()
+        if self._on_tick is not None:
+            self._on_tick(self)
+        return tick
+
+    def _update_telemetry(self) -> None:
+        fcu = self._fcu.latest()
+        if fcu is not None:
+            self.telemetry.fcu = fcu
+        self.telemetry.statustexts.extend(self._text.drain())
+        mocap = self._mocap.drain()
+        if mocap:
+            self.telemetry.mocap = mocap[-1]
+        ctrl = self._ctrl.drain()
+        if ctrl:
+            self.telemetry.controller = ctrl[-1]
+        self._check_failsafe()
+
+    def _check_failsafe(self) -> None:
+        # A *switch* into a failsafe mode that no mission step asked for means the
+        # autopilot took over (sitting in hold on the ground before take-off is not one).
+        fcu = self.telemetry.fcu
+        if fcu is None:
+            return
+        previous, self._last_mode = self._last_mode, fcu.mode
+        if previous is None or previous == fcu.mode:
+            return
+        if fcu.mode in FAILSAFE_MODES and fcu.mode not in self._expected_modes:
+            texts = "; ".join(t.text for t in self.telemetry.statustexts[-3:])
+            raise MissionAborted(
+                RunStatus.FAILSAFE, f"autopilot switched from {previous} to {fcu.mode} by itself ({texts or 'no text'})"
+            )
+
+    def wait_until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+        """Tick until condition() holds, or abort after timeout_s on the run's clock."""
+        start = self.now_s
+        while not condition():
+            self.tick()
+            if self.now_s - start > timeout_s:
+                raise MissionAborted(RunStatus.ABORTED, f"{what}: not done within {timeout_s:.1f} s")
+
+    def hold_for(self, duration_s: float) -> None:
+        end = self.now_s + duration_s
+        while self.now_s < end:
+            self.tick()
+
+    # ------------------------------------------------------ vehicle steps
+    def wait_connected(self) -> None:
+        self.tick()
+        self.wait_until(lambda: bool(self.telemetry.fcu and self.telemetry.fcu.connected), self.timeouts.connect_s,
+                        "FCU connection")
+
+    def arm(self) -> None:
+        self._service("fcu_cmd_arm", ArmRequest(t_us=self.t_us, seq=self._next_seq(), arm=True), "arm")
+        self.wait_until(lambda: bool(self.telemetry.fcu and self.telemetry.fcu.armed), self.timeouts.arm_s, "arming")
+
+    def disarm(self) -> None:
+        self._service("fcu_cmd_arm", ArmRequest(t_us=self.t_us, seq=self._next_seq(), arm=False), "disarm")
+
+    def takeoff(self, altitude_m: float, tolerance_m: float = 0.08) -> None:
+        self._expected_modes.update({"AUTO.TAKEOFF", "AUTO.LOITER"})
+        self._service("fcu_cmd_takeoff", TakeoffRequest(t_us=self.t_us, seq=self._next_seq(), altitude_m=altitude_m), "takeoff")
+
+        def reached() -> bool:
+            m = self.telemetry.mocap
+            return m is not None and abs(m.pos_enu_m[2] - altitude_m) < tolerance_m
+
+        self.wait_until(reached, self.timeouts.takeoff_s, f"takeoff to {altitude_m:.2f} m")
+
+    def set_mode(self, mode: str) -> None:
+        self._expected_modes.add(mode)
+        self._service("fcu_cmd_mode", SetModeRequest(t_us=self.t_us, seq=self._next_seq(), mode=mode), f"mode {mode}")
+
+    def start_offboard(self) -> None:
+        self._service("fcu_cmd_offboard", OffboardRequest(t_us=self.t_us, seq=self._next_seq(), engage=True), "offboard")
+
+    def land(self) -> None:
+        self._expected_modes.add("AUTO.LAND")
+        self._service("fcu_cmd_land", EmptyRequest(t_us=self.t_us, seq=self._next_seq()), "land")
+
+    def wait_landed(self) -> None:
+        def landed() -> bool:
+            f = self.telemetry.fcu
+            return f is not None and f.landed_state is LandedState.ON_GROUND and not f.armed
+
+        self.wait_until(landed, self.timeouts.land_s, "landing and disarm")
+
+    # ------------------------------------------------------ controller steps
+    def engage_controller(self, engage: bool = True) -> None:
+        req = ControllerEngageRequest(t_us=self.t_us, seq=self._next_seq(), engage=engage)
+        self._service("controller_engage", req, "engage controller" if engage else "disengage controller")
+
+    def send_reference(self, ref: ReferenceTrajectory) -> None:
+        self._ref_pub.put(ref)
+
+    def send_joints(self, cmd: JointCommand) -> None:
+        self._joints_pub.put(cmd)
+
+    def send_gripper(self, right_closed: bool, left_closed: bool) -> None:
+        self._gripper_pub.put(GripperCommand(t_us=self.t_us, seq=self._next_seq(), right_claw_closed=right_closed,
+                                             left_claw_closed=left_closed))
+
+    # ------------------------------------------------------------- plumbing
+    def _service(self, topic: str, request: Message, what: str) -> ServiceReply:
+        reply = call_service(self._session, self.keys.key(topic), request, self.timeouts.service_wall_s)
+        if reply.result is not ServiceResult.OK:
+            raise MissionAborted(RunStatus.ABORTED, f"{what}: {reply.result.value}: {reply.reason}")
+        return reply
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def close(self) -> None:
+        """Undeclare everything (a live callback subscriber hangs interpreter exit)."""
+        for box in self._mailboxes:
+            box.undeclare()
+        for pub in (self._ref_pub, self._joints_pub, self._gripper_pub, self._ack_pub):
+            pub.undeclare()
