@@ -3,8 +3,8 @@
 extends: sitl.yaml
 
 bridge:
-  fcu_url: "serial:///dev/ttyACM0:921600"   # PixHawk over USB
-  gcs_urls: ["udp-b://@:14550"]             # QGroundControl on the LAN
+  fcu_url: "serial:///dev/ttyACM0:921600"   # PixHawk over USB; the only bridge key that changes
+  # To forward to QGroundControl on the LAN add e.g. gcs_urls: ["udp-b://@:14550"]
 
 sources:
   mocap: qualisys

@@ -19,6 +19,13 @@ vehicle:
   drag:                       # F_f(v) = linear*v + quadratic*v|v|
     linear_n_per_mps: [0.25, 0.25, 0.35]
     quadratic_n_per_mps2: [0.10, 0.10, 0.15]
+  gear:                       # four legs (JSBSim contacts); the hanging arms clear the floor
+    leg_height_m: 0.50
+    leg_spread_m: 0.20
+    spring_n_per_m: 3000.0
+    damping_n_s_per_m: 100.0
+    static_friction: 0.8
+    dynamic_friction: 0.5
 
 arms:                         # paper Sec. II and Table I
   l1_m: 0.15
@@ -33,6 +40,14 @@ arms:                         # paper Sec. II and Table I
   mount_left_flu_m: [0.05, 0.12, -0.08]
   encoder_ticks_per_rev: 4096
   max_joint_speed_radps: 4.0
+  max_joint_accel_radps2: 0.0           # Dynamixel profile acceleration; 0: torque-limited only
+  # shoulder pitch, elbow pitch, elbow roll; 0 = hanging down, + pitch swings forward
+  joint_min_rad: [-1.6, -2.6, -3.1]
+  joint_max_rad: [2.6, 2.6, 3.1]
+  initial_joint_pos_rad: [0.0, 0.0, 0.0]
+  claw_open_rad: 0.9
+  claw_closed_rad: 0.0
+  claw_speed_radps: 3.0
 
 payload:                      # the rod of Experiment 3
   length_m: 0.40
@@ -41,6 +56,8 @@ payload:                      # the rod of Experiment 3
   start_stand_enu_m: [0.0, 0.0, 0.30]
   target_stand_enu_m: [1.0, 0.5, 0.30]
   stand_radius_m: 0.10
+  axis_yaw_enu_rad: 1.5707963267948966  # rod along north: across the arms at yaw 0
+  radius_m: 0.01
 
 controller:
   kind: dnn-rise              # dnn-rise | rise (DNN off) | pd (paper's baseline)
@@ -64,16 +81,29 @@ scenario:                     # every disturbance of the run, seeded
   seed: 0
   wind_enu_mps: [0.0, 0.0, 0.0]
   gust_std_mps: 0.2
+  gust_time_constant_s: 1.0   # first-order Dryden / Gauss-Markov correlation time
+  force_pulses: []            # e.g. [{t_start_s: 5, duration_s: 0.5, force_enu_n: [2, 0, 0]}]
+  initial_pos_enu_m: [0.0, 0.0, 0.0]   # z below the resting height: on the legs
+  initial_yaw_enu_rad: 0.0
   mass_scale: 1.0             # true mass / nominal; the controller keeps nominal
   payload_mass_kg: 0.3
   mocap_rate_hz: 100.0
   mocap_latency_ms: 5.0
   mocap_noise_m: 0.0005
   mocap_dropout_prob: 0.0
+  mocap_angle_noise_rad: 0.001
+  mocap_vel_noise_mps: 0.005
+  joint_state_rate_hz: 100.0
   setpoint_latency_ms: 10.0   # the paper's Wi-Fi link
   arm_motion: null            # null: per mission (periodic | none | grasp)
   imu_gyro_noise_radps: 0.003
   imu_accel_noise_mps2: 0.03
+  imu_gyro_bias_radps: 0.001  # std of the turn-on bias
+  imu_accel_bias_mps2: 0.02
+  gps_rate_hz: 10.0
+  gps_noise_m: 0.3
+  gps_vert_noise_m: 0.5
+  gps_vel_noise_mps: 0.05
 
 # ---- endpoints and sources: the only sections hardware.yaml changes ----
 sitl:
@@ -85,28 +115,40 @@ sitl:
   gcs_link: {local_port: 18570, remote_port: 14550, remote_host: 127.0.0.1}
   api_link: {local_port: 14580, remote_port: 14540, remote_host: 127.0.0.1}
   onboard_link: {local_port: 14280, remote_port: 14030, remote_host: 127.0.0.1}
-  signing_key_hex: null
+  signing_key_hex: null       # 64 hex chars: MAVLink 2 signing on every autopilot link
+  geofence: {enabled: true, box_min_ned_m: [-100.0, -100.0, -50.0], box_max_ned_m: [100.0, 100.0, 10.0]}
 
 bridge:
-  fcu_url: "udp://:14030@127.0.0.1:14280"
+  fcu_url: "udp://:14030@127.0.0.1:14280"   # MAVROS URL grammar, see docs/bridge.md
   gcs_urls: []
   api_urls: []
   system_id: 1
   component_id: 191           # MAV_COMP_ID_ONBOARD_COMPUTER
   target_system_id: 1
   target_component_id: 1
+  heartbeat_rate_hz: 1.0
+  vision_message: vision_position_estimate   # or odometry
   vision_rate_hz: 50.0
   vision_position_std_m: 0.005
   vision_angle_std_rad: 0.01
+  vision_velocity_std_mps: 0.05
+  vision_max_age_s: 0.1
   setpoint_timeout_s: 0.3
+  offboard_min_rate_hz: 2.0
   heartbeat_timeout_s: 3.0
+  timesync_rate_hz: 1.0
+  timesync_max_rtt_ms: 10.0
+  status_rate_hz: 1.0
   stream_rates_hz:
     ATTITUDE_QUATERNION: 100.0
     LOCAL_POSITION_NED: 50.0
     EXTENDED_SYS_STATE: 5.0
     SYS_STATUS: 2.0
     BATTERY_STATUS: 1.0
+    GLOBAL_POSITION_INT: 5.0
+    HOME_POSITION: 1.0
   signing_key_hex: null
+  signing_link_id: 0
 
 zenoh:
   mode: peer

@@ -16,6 +16,7 @@ from __future__ import annotations
 import collections
 import json
 import logging
+import re
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -135,7 +136,7 @@ class Mailbox(Generic[M]):
                 out.append(decode(self.msg_type, data))
             except MessageDecodeError as exc:
                 self.decode_errors += 1
-                kind = exc.reason.split(":")[0][:60]
+                kind = re.split(r"[0-9'\"(:]", exc.reason, maxsplit=1)[0][:60]  # the fixed part of the reason
                 if kind not in self._logged_kinds:  # log each kind once, count all
                     self._logged_kinds.add(kind)
                     log.warning("%s: dropped payload: %s", self.key, exc)
@@ -223,3 +224,243 @@ def call_service(session: zenoh.Session, key: str, request: Message, timeout_s: 
     else:
         reason = f"{key}: no reply within {timeout_s:.2f} s"
     return ServiceReply(t_us=0, seq=0, result=ServiceResult.TIMEOUT, reason=reason)
+
+
+# --------------------------------------------------------------------------
+# Additions for select()-based owners (the bridge): an Event that is also a file
+# descriptor, and services whose reply may come later (after an FCU round trip).
+# Both only add API; nothing above changed.
+
+
+class SelectableEvent:
+    """A ``threading.Event`` look-alike whose ``fileno()`` is readable while it is set.
+
+    Pass it as ``wakeup=`` to Mailbox / ServiceServer / DeferredServiceServer so
+    that a ``select()`` loop wakes the moment a Zenoh callback has copied data in
+    (no sleep polling). The owner calls ``clear()`` BEFORE draining, so nothing
+    that arrives during the drain is missed.
+    """
+
+    def __init__(self) -> None:
+        import os
+
+        self._os = os
+        self._r, self._w = os.pipe()
+        os.set_blocking(self._r, False)
+        os.set_blocking(self._w, False)
+        self._flag = False
+        self._lock = threading.Lock()
+
+    def fileno(self) -> int:
+        return self._r
+
+    def set(self) -> None:
+        with self._lock:
+            if self._flag:
+                return
+            self._flag = True
+        try:
+            self._os.write(self._w, b"\x01")
+        except (BlockingIOError, OSError):
+            pass
+
+    def clear(self) -> None:
+        # Empty the pipe first, then drop the flag: the other order loses wakeups (a set()
+        # landing between the two would leave the flag up with an empty pipe, and every
+        # later set() would skip its write).
+        try:
+            while self._os.read(self._r, 4096):
+                pass
+        except (BlockingIOError, OSError):
+            pass
+        with self._lock:
+            self._flag = False
+
+    def is_set(self) -> bool:
+        return self._flag
+
+    def wait(self, timeout: float | None = None) -> bool:
+        import select
+
+        if self._flag:
+            return True
+        select.select([self._r], [], [], timeout)
+        return self._flag
+
+    def close(self) -> None:
+        for fd in (self._r, self._w):
+            try:
+                self._os.close(fd)
+            except OSError:
+                pass
+
+
+class PendingReply:
+    """One received service request; ``reply()`` answers it exactly once (later calls are ignored)."""
+
+    def __init__(self, server: "DeferredServiceServer[Any]", query: zenoh.Query) -> None:
+        self._server = server
+        self._query: zenoh.Query | None = query
+        self.result: ServiceReply | None = None
+
+    @property
+    def answered(self) -> bool:
+        return self._query is None
+
+    def reply(self, reply: ServiceReply) -> bool:
+        query = self._query
+        if query is None:
+            return False
+        self._query = None
+        self.result = reply
+        try:
+            query.reply(query.key_expr, encode(reply))
+        except Exception:  # the querier may be gone; the request still counts as answered
+            log.warning("%s: could not deliver a reply", self._server.key, exc_info=True)
+        finally:
+            self._server._pending.discard(self)
+            self._server.served += 1
+            try:
+                query.drop()
+            except Exception:
+                pass
+        return True
+
+
+class DeferredServiceServer(Generic[M]):
+    """A queryable whose handler may answer later: ``handler(request, pending)`` must
+    eventually call ``pending.reply(ServiceReply)``.
+
+    As ServiceServer, the callback only queues; ``serve_pending`` decodes and
+    calls the handler on the owner's thread. Undecodable requests get an ERROR
+    reply at once; a handler that raises gets an ERROR reply; ``fail_pending``
+    answers every request still open (e.g. at shutdown), so none meets silence.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        request_type: type[M],
+        handler: Callable[[M, PendingReply], None],
+        wakeup: threading.Event | SelectableEvent | None = None,
+    ) -> None:
+        self.key = key
+        self.request_type = request_type
+        self._handler = handler
+        self._queries: collections.deque[zenoh.Query] = collections.deque()
+        self._lock = threading.Lock()
+        self._wakeup = wakeup or threading.Event()
+        self._pending: set[PendingReply] = set()
+        self.received = 0
+        self.served = 0
+        self.bad_requests = 0
+        self._queryable = session.declare_queryable(key, self._on_query)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with self._lock:
+            self._queries.append(query)
+            self.received += 1
+        self._wakeup.set()
+
+    def serve_pending(self, t_us: int = 0) -> int:
+        with self._lock:
+            queries = list(self._queries)
+            self._queries.clear()
+        for query in queries:
+            pending = PendingReply(self, query)
+            self._pending.add(pending)
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                request = decode(self.request_type, payload)
+            except MessageDecodeError as exc:
+                self.bad_requests += 1
+                pending.reply(ServiceReply(t_us=t_us, seq=self.served, result=ServiceResult.ERROR, reason=str(exc)))
+                continue
+            try:
+                self._handler(request, pending)
+            except Exception as exc:
+                log.exception("%s: handler failed", self.key)
+                pending.reply(ServiceReply(t_us=t_us, seq=self.served, result=ServiceResult.ERROR,
+                                           reason=f"handler failed: {exc}"))
+        return len(queries)
+
+    @property
+    def open_requests(self) -> int:
+        return len(self._pending)
+
+    def fail_pending(self, reason: str, t_us: int = 0) -> None:
+        self.serve_pending(t_us)
+        for pending in list(self._pending):
+            pending.reply(ServiceReply(t_us=t_us, seq=self.served, result=ServiceResult.ERROR, reason=reason))
+
+    def undeclare(self) -> None:
+        self._queryable.undeclare()
+
+
+class OrderedInbox:
+    """Several subscriptions feeding ONE queue, so the owner sees samples in arrival order across keys.
+
+    Per-key mailboxes lose the order between keys; a node that must handle a
+    clock tick only after the samples published before it (lockstep), or
+    compare a sample's time with the clock at its arrival, needs one queue.
+    Callbacks only append (key name, bytes); ``drain`` decodes on the owner's
+    thread, counting (and logging once per key) what does not decode.
+    """
+
+    def __init__(self, session: zenoh.Session, capacity: int = 65536, wakeup: threading.Event | None = None) -> None:
+        self._session = session
+        self._items: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=capacity)
+        self._lock = threading.Lock()
+        self._wakeup = wakeup or threading.Event()
+        self._types: dict[str, type[Message]] = {}
+        self._subs: list[Any] = []
+        self.received = 0
+        self.overflowed = 0
+        self.decode_errors: dict[str, int] = {}
+
+    @property
+    def wakeup(self) -> threading.Event:
+        return self._wakeup
+
+    def subscribe(self, name: str, key: str, msg_type: type[Message]) -> None:
+        self._types[name] = msg_type
+        self.decode_errors[name] = 0
+
+        def on_sample(sample: zenoh.Sample, _name: str = name) -> None:
+            data = sample.payload.to_bytes()
+            with self._lock:
+                if len(self._items) == self._items.maxlen:
+                    self.overflowed += 1
+                self._items.append((_name, data))
+                self.received += 1
+            self._wakeup.set()
+
+        # indirect=False: run on Zenoh's network thread, in arrival order. The
+        # default (indirect) gives every subscriber its own Python thread, which
+        # loses the order between keys (measured: a clock tick overtook the
+        # samples published before it). Safe only because on_sample never blocks.
+        handler = zenoh.handlers.Callback(on_sample, indirect=False)
+        self._subs.append(self._session.declare_subscriber(key, handler))
+
+    def drain(self) -> list[tuple[str, Message]]:
+        with self._lock:
+            raw = list(self._items)
+            self._items.clear()
+        out: list[tuple[str, Message]] = []
+        for name, data in raw:
+            try:
+                out.append((name, decode(self._types[name], data)))
+            except MessageDecodeError as exc:
+                self.decode_errors[name] += 1
+                if self.decode_errors[name] == 1:
+                    log.warning("%s: dropped payload: %s", name, exc)
+        return out
+
+    def total_decode_errors(self) -> int:
+        return sum(self.decode_errors.values())
+
+    def undeclare(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self._subs.clear()

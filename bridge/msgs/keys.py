@@ -56,6 +56,12 @@ TOPICS: dict[str, Topic] = {
     # the run's clock
     "clock": Topic("clock", t.Clock, "pub", "sitl (hardware: mocap adapter)", ("controller", "bridge", "missions")),
     "lockstep_ack": Topic("lockstep/ack", t.LockstepAck, "pub", "controller, bridge, missions", ("sitl",)),
+    # bridge health and link facts
+    "bridge_event": Topic("bridge/event", t.BridgeEvent, "pub", "bridge", ("missions",)),
+    "bridge_status": Topic("bridge/status", t.BridgeStatus, "pub", "bridge", ("missions",)),
+    "fcu_timesync": Topic("fcu/timesync", t.TimesyncEstimate, "pub", "bridge", ("missions",)),
+    # sitl -> missions, loggers (ground truth and payload outcome)
+    "world_status": Topic("world/status", t.WorldStatus, "pub", "sitl", ("missions",)),
 }
 
 

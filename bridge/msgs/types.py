@@ -368,6 +368,86 @@ class LockstepAck(Message, frozen=True, array_like=True):
     mavlink_sent: Annotated[int, msgspec.Meta(ge=0)] = 0
 
 
+# ---------------------------------------------------------------- bridge
+class BridgeEvent(Message, frozen=True, array_like=True):
+    """Something the bridge did or saw that others may need to react to.
+
+    kind: "fcu_connected", "fcu_lost", "fcu_reboot", "setpoint_timeout",
+    "setpoint_resumed", "endpoint_peer" (a GCS/API/FCU peer address appeared
+    or changed), "signing_rejected".
+    """
+
+    TYPE_ID: ClassVar[int] = 50
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    kind: str
+    detail: str = ""
+
+
+class TimesyncEstimate(Message, frozen=True, array_like=True):
+    """TIMESYNC with the FCU: offset_ns = FCU clock - bridge monotonic clock."""
+
+    TYPE_ID: ClassVar[int] = 51
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    offset_ns: int
+    rtt_us: float
+    samples_accepted: Annotated[int, msgspec.Meta(ge=0)]
+    samples_rejected: Annotated[int, msgspec.Meta(ge=0)]
+
+
+class BridgeStatus(Message, frozen=True, array_like=True):
+    """The bridge's health counters (1 Hz): frames per link, drops, decode errors, ...
+
+    ``counter_names[i]`` counts ``counter_values[i]``; ``counters()`` gives the dict.
+    """
+
+    TYPE_ID: ClassVar[int] = 52
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    fcu_connected: bool
+    counter_names: tuple[str, ...]
+    counter_values: tuple[int, ...]
+
+    def counters(self) -> dict[str, int]:
+        return dict(zip(self.counter_names, self.counter_values))
+
+
+# ---------------------------------------------------------------- world (sitl)
+class WorldStatus(Message, frozen=True, array_like=True):
+    """Ground truth and payload outcome of the simulated world, for results and logs (never for control).
+
+    Pose of the body reference point (ENU/FLU). payload_state: "resting", "held",
+    "falling"; payload_support: "start_stand", "target_stand", "floor", "none".
+    placement_error_m is NaN until the rod rests somewhere after a grasp.
+    """
+
+    TYPE_ID: ClassVar[int] = 60
+    VERSION: ClassVar[int] = 1
+
+    t_us: TimeUs
+    seq: Seq
+    pos_enu_m: Vec3
+    vel_enu_mps: Vec3
+    q_enu_flu_wxyz: QuatWxyz
+    on_ground: bool
+    true_mass_kg: float
+    payload_state: str
+    payload_support: str
+    payload_pos_enu_m: Vec3
+    grasped: bool
+    grasp_attempts: Annotated[int, msgspec.Meta(ge=0)]
+    grasp_misses: Annotated[int, msgspec.Meta(ge=0)]
+    delivered: bool
+    placement_error_m: float
+
+
 ALL_MESSAGE_TYPES: tuple[type[Message], ...] = (
     MocapSample,
     JointState,
@@ -391,4 +471,8 @@ ALL_MESSAGE_TYPES: tuple[type[Message], ...] = (
     ServiceReply,
     Clock,
     LockstepAck,
+    BridgeEvent,
+    TimesyncEstimate,
+    BridgeStatus,
+    WorldStatus,
 )

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 
 from uam.config import ConfigError, UamConfig, load_config
 
@@ -31,3 +33,23 @@ def config_from_args(args: argparse.Namespace) -> UamConfig | None:
     except ConfigError as exc:
         print(f"uam: {exc}", file=sys.stderr)
         return None
+
+
+def add_process_arguments(parser: argparse.ArgumentParser, pacing_default: str = "realtime") -> None:
+    """--instance and --pacing/--speed: the flags every stack process takes (uam fly passes them)."""
+    parser.add_argument("--instance", type=int, default=0, help="stack instance N: offsets ports and the key prefix")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default=pacing_default,
+                        help=f"lockstep: follow the sim clock tick by tick; realtime: wall clock x --speed (default {pacing_default})")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="FACTOR", help="realtime speed factor (default 1.0)")
+
+
+def stop_event_on_signals() -> threading.Event:
+    """An Event set by SIGTERM or SIGINT, so a process loop can close its Zenoh session and exit cleanly."""
+    stop = threading.Event()
+
+    def _handler(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _handler)
+    signal.signal(signal.SIGINT, _handler)
+    return stop

@@ -33,6 +33,9 @@ class DnnConfig(Section):
     weight_bound_sq: Annotated[float, Field(gt=0.0, le=1e6)] = 25.0
     init_std: Annotated[float, Field(ge=0.0, le=10.0)] = 0.5  # hidden-layer init; last layer starts at zero
     init_seed: Annotated[int, Field(ge=0)] = 0
+    # ε of the smooth (Lavretsky-Gibson) projection: it starts acting at
+    # ‖V̂_i‖_F² = V̄/(1+ε) and fully removes the outward part at V̄ (controller/projection.py).
+    projection_epsilon: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
 
     @model_validator(mode="after")
     def _gamma_per_layer(self) -> "DnnConfig":
@@ -69,6 +72,14 @@ class ControllerConfig(Section):
     limits: ControlLimits = ControlLimits()
     mocap_stale_ms: Annotated[float, Field(gt=0.0, le=5000.0)] = 100.0
     joints_stale_ms: Annotated[float, Field(gt=0.0, le=5000.0)] = 200.0
+    # Longest interval the RISE integral and the weight update integrate over:
+    # after a gap (dropped samples) a single huge Euler step would kick the law.
+    max_integration_dt_s: Annotated[float, Field(gt=0.0, le=1.0)] = 0.05
+    # Conditional integration of the RISE integral while the force limits cut (controller/rise.py).
+    anti_windup: bool = True
+    # r_oc in F_c = m_t g e3 + m_t R[ω×(ω×r_oc)]: "system_com" = whole-system CoM offset
+    # (arms' CoM × m_arms/m_t, exact by linear momentum), "arms_com" = arms' CoM (the paper's words).
+    r_oc_model: Literal["system_com", "arms_com"] = "system_com"
 
     def gamma_per_layer(self) -> tuple[float, ...]:
         """Γ_i for i = 0..k: the explicit list if given, else the preset's value for every layer."""

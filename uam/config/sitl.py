@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from uam.config.base import Port, Section
+from uam.config.base import Port, Section, Vec3
 
 
 class MavlinkLinkConfig(Section):
@@ -25,6 +25,21 @@ class GeodeticOrigin(Section):
     alt_m: Annotated[float, Field(ge=-500.0, le=9000.0)] = 488.0
 
 
+class GeofenceConfig(Section):
+    """Box in local NED about the origin; a breach triggers the action in param GF_ACTION (PX4 default: hold)."""
+
+    enabled: bool = True
+    box_min_ned_m: Vec3 = (-100.0, -100.0, -50.0)
+    box_max_ned_m: Vec3 = (100.0, 100.0, 10.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "GeofenceConfig":
+        for i, axis in enumerate("ned"):
+            if not self.box_min_ned_m[i] < self.box_max_ned_m[i]:
+                raise ValueError(f"geofence box_min_ned_m[{i}] ({axis}) must be below box_max_ned_m[{i}]")
+        return self
+
+
 class SitlConfig(Section):
     physics_rate_hz: Annotated[float, Field(ge=100.0, le=10_000.0)] = 1000.0
     imu_rate_hz: Annotated[float, Field(ge=250.0, le=2000.0)] = 250.0
@@ -34,4 +49,6 @@ class SitlConfig(Section):
     gcs_link: MavlinkLinkConfig = MavlinkLinkConfig(local_port=18570, remote_port=14550)
     api_link: MavlinkLinkConfig = MavlinkLinkConfig(local_port=14580, remote_port=14540)
     onboard_link: MavlinkLinkConfig = MavlinkLinkConfig(local_port=14280, remote_port=14030)
+    # MAVLink 2 signing on every autopilot link when set (32-byte key, hex).
     signing_key_hex: Annotated[str, Field(pattern=r"^[0-9a-fA-F]{64}$")] | None = None
+    geofence: GeofenceConfig = GeofenceConfig()

@@ -28,6 +28,17 @@ class DragConfig(Section):
     quadratic_n_per_mps2: NonNegativeVec3 = (0.10, 0.10, 0.15)
 
 
+class GearConfig(Section):
+    """Four landing legs (JSBSim contact points): tall enough that the hanging arms clear the floor."""
+
+    leg_height_m: Annotated[float, Field(gt=0.02, le=2.0)] = 0.50  # body reference point to foot
+    leg_spread_m: Annotated[float, Field(gt=0.02, le=2.0)] = 0.20  # foot offset from the centre along x and y
+    spring_n_per_m: Annotated[float, Field(gt=0.0, le=1.0e6)] = 3000.0  # per leg
+    damping_n_s_per_m: Annotated[float, Field(ge=0.0, le=1.0e5)] = 100.0  # per leg
+    static_friction: Annotated[float, Field(ge=0.0, le=2.0)] = 0.8
+    dynamic_friction: Annotated[float, Field(ge=0.0, le=2.0)] = 0.5
+
+
 class VehicleConfig(Section):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")] = "uam1"
     mass_kg: Annotated[float, Field(gt=0.5, le=50.0)] = 4.85  # m_t, whole system with both arms
@@ -35,6 +46,7 @@ class VehicleConfig(Section):
     body_inertia_kgm2: PositiveVec3 = (0.075, 0.075, 0.13)  # diagonal, FLU, bare body
     rotor: RotorConfig = RotorConfig()
     drag: DragConfig = DragConfig()
+    gear: GearConfig = GearConfig()
 
     @property
     def max_total_thrust_n(self) -> float:
@@ -88,6 +100,25 @@ class ArmsConfig(Section):
     mount_left_flu_m: Vec3 = (0.05, 0.12, -0.08)
     encoder_ticks_per_rev: Annotated[int, Field(ge=256, le=1_048_576)] = 4096  # Dynamixel
     max_joint_speed_radps: Annotated[float, Field(gt=0.0, le=20.0)] = 4.0
+    # Dynamixel "profile acceleration"; 0 means none (the servo is then only torque-limited).
+    max_joint_accel_radps2: Annotated[float, Field(ge=0.0, le=10_000.0)] = 0.0
+    # Joint order: shoulder pitch, elbow pitch, elbow roll. Zero = arm hanging straight down,
+    # positive pitch swings the arm forward (+x body), roll is about the forearm (elbow -> claw).
+    joint_min_rad: Vec3 = (-1.6, -2.6, -3.1)
+    joint_max_rad: Vec3 = (2.6, 2.6, 3.1)
+    initial_joint_pos_rad: Vec3 = (0.0, 0.0, 0.0)
+    claw_open_rad: Annotated[float, Field(ge=0.0, le=3.0)] = 0.9
+    claw_closed_rad: Annotated[float, Field(ge=0.0, le=3.0)] = 0.0
+    claw_speed_radps: Annotated[float, Field(gt=0.0, le=20.0)] = 3.0
+
+    @model_validator(mode="after")
+    def _limits_ordered(self) -> "ArmsConfig":
+        for i, (lo, hi, q0) in enumerate(zip(self.joint_min_rad, self.joint_max_rad, self.initial_joint_pos_rad)):
+            if not lo < hi:
+                raise ValueError(f"joint_min_rad[{i}] = {lo} must be below joint_max_rad[{i}] = {hi}")
+            if not lo <= q0 <= hi:
+                raise ValueError(f"initial_joint_pos_rad[{i}] = {q0} must lie in [{lo}, {hi}]")
+        return self
 
     @property
     def mass_per_arm_kg(self) -> float:
@@ -104,3 +135,13 @@ class PayloadConfig(Section):
     start_stand_enu_m: Vec3 = (0.0, 0.0, 0.30)  # rod centre when resting on the start stand
     target_stand_enu_m: Vec3 = (1.0, 0.5, 0.30)
     stand_radius_m: NonNegativeFloat = 0.10
+    # Heading of the rod's long axis on the start stand (ENU, from east, CCW): pi/2 lies it along
+    # north, i.e. across the arms of a vehicle at yaw 0 (facing east), whose claws are 0.24 m apart.
+    axis_yaw_enu_rad: Annotated[float, Field(ge=-7.0, le=7.0)] = 1.5707963267948966
+    radius_m: Annotated[float, Field(gt=0.0, le=0.1)] = 0.01
+
+    @model_validator(mode="after")
+    def _grasp_points_on_rod(self) -> "PayloadConfig":
+        if self.grasp_separation_m > self.length_m:
+            raise ValueError(f"grasp_separation_m = {self.grasp_separation_m} must not exceed length_m = {self.length_m}")
+        return self

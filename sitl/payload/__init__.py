@@ -1,0 +1,1 @@
+"""The rod payload of Experiment 3: stands, grasp, carry, release."""

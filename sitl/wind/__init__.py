@@ -1,0 +1,1 @@
+"""Wind: mean wind plus seeded gusts, fed to the airframe's friction model."""

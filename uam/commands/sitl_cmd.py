@@ -1,0 +1,183 @@
+"""``uam sitl``: the simulated world as a process, on Zenoh.
+
+Publishes (``uam/<vehicle>/...``): ``mocap`` (MocapSample), ``joints/state``
+(JointState), ``clock`` (Clock, at every mocap tick), ``world/status``
+(WorldStatus). Subscribes: ``joints/cmd`` (JointCommand), ``gripper/cmd``
+(GripperCommand), ``lockstep/ack`` (LockstepAck, only with --lockstep-wait).
+Zenoh callbacks only copy into Mailboxes; everything runs on this loop.
+
+Pacing: ``realtime`` (default when started alone) tracks the wall clock times
+--speed; ``lockstep`` runs as fast as possible and, with --lockstep-wait
+NODES, does not advance past a mocap tick until each listed node acked it
+(docs/lockstep.md; a 5 s wall-clock guard turns a stuck chain into exit 3).
+
+The autopilot model (sitl/autopilot) plugs in through ``build_autopilot``
+below; until it exists, the motors stay off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+from uam.commands.common import add_config_arguments, config_from_args
+
+log = logging.getLogger("uam.sitl")
+LOCKSTEP_GUARD_S = 5.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)
+    parser.add_argument("--instance", type=int, default=0, help="stack instance N: offsets MAVLink ports and the key prefix")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="realtime",
+                        help="realtime (default when started alone): wall clock x --speed; lockstep: as fast as possible")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="FACTOR", help="realtime speed factor (default 1.0)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds of sim time")
+    parser.add_argument("--lockstep-wait", default="", metavar="NODES",
+                        help="lockstep: comma-separated nodes whose LockstepAck each mocap tick waits for")
+    parser.add_argument("--status-rate", type=float, default=10.0, metavar="HZ", help="world/status rate (default 10)")
+
+
+def offset_ports(cfg, instance: int):
+    """The config with every autopilot MAVLink port offset by the instance number (PX4 SITL style)."""
+    if instance == 0:
+        return cfg
+    links = {}
+    for name in ("gcs_link", "api_link", "onboard_link"):
+        link = getattr(cfg.sitl, name)
+        links[name] = link.model_copy(update={"local_port": link.local_port + instance, "remote_port": link.remote_port + instance})
+    return cfg.model_copy(update={"sitl": cfg.sitl.model_copy(update=links)})
+
+
+def build_autopilot(cfg, instance: int):
+    """The simulated autopilot, or None while sitl/autopilot provides no entry point."""
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec("sitl.autopilot.autopilot") is None:
+        return None
+    return importlib.import_module("sitl.autopilot.autopilot").build_autopilot(cfg, instance)
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = config_from_args(args)
+    if cfg is None:
+        return 2
+    if args.instance < 0 or args.speed <= 0.0:
+        print("uam sitl: --instance must be >= 0 and --speed > 0", file=sys.stderr)
+        return 2
+    from bridge.msgs import (
+        GripperCommand,
+        JointCommand,
+        JointState,
+        Keys,
+        LockstepAck,
+        MocapSample,
+        Pacing,
+        WorldStatus,
+        vehicle_name_for_instance,
+    )
+    from bridge.msgs.types import Clock
+    from sitl.clock import Pacer
+    from sitl.runner import SitlRunner, SitlSinks
+    from uam.transport import Mailbox, TypedPublisher, open_session
+
+    cfg = offset_ports(cfg, args.instance)
+    keys = Keys(vehicle_name_for_instance(cfg.vehicle.name, args.instance))
+    pacing = Pacing(args.pacing)
+    wait_nodes = [n.strip() for n in args.lockstep_wait.split(",") if n.strip()]
+    stop = threading.Event()
+
+    def on_signal(signum, _frame) -> None:
+        stop.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+
+    autopilot = build_autopilot(cfg, args.instance)
+    with open_session(cfg.zenoh) as session:
+        pub_mocap = TypedPublisher(session, keys.mocap, MocapSample)
+        pub_joints = TypedPublisher(session, keys.joints_state, JointState)
+        pub_clock = TypedPublisher(session, keys.clock, Clock)
+        pub_status = TypedPublisher(session, keys.world_status, WorldStatus)
+        wake = threading.Event()
+        mb_joints = Mailbox(session, keys.joints_cmd, JointCommand, capacity=64, wakeup=wake)
+        mb_grip = Mailbox(session, keys.gripper_cmd, GripperCommand, capacity=64, wakeup=wake)
+        mb_ack = Mailbox(session, keys.lockstep_ack, LockstepAck, capacity=256, wakeup=wake) if wait_nodes else None
+        acks: dict[str, int] = {}
+        runner: SitlRunner | None = None
+        failure: list[str] = []
+
+        def drain_commands() -> None:
+            assert runner is not None
+            for msg in mb_joints.drain():
+                runner.handle_joint_command(msg)
+            for msg in mb_grip.drain():
+                runner.handle_gripper_command(msg)
+
+        def wait_acks(t_us: int) -> None:
+            # Hold the clock at t_us until every listed node acked it; keep serving MAVLink meanwhile.
+            assert runner is not None and mb_ack is not None
+            deadline = time.monotonic() + LOCKSTEP_GUARD_S
+            while not stop.is_set():
+                for ack in mb_ack.drain():
+                    acks[ack.node] = max(acks.get(ack.node, -1), ack.t_us)
+                missing = [n for n in wait_nodes if acks.get(n, -1) < t_us]
+                if not missing:
+                    return
+                if time.monotonic() > deadline:
+                    failure.append(f"no lockstep ack for t_us={t_us} from {', '.join(missing)} within {LOCKSTEP_GUARD_S} s")
+                    stop.set()
+                    return
+                if autopilot is not None:
+                    autopilot.service_links(t_us)
+                drain_commands()
+                wake.wait(0.001)
+                wake.clear()
+
+        sinks = SitlSinks(
+            mocap=pub_mocap.put,
+            joint_state=pub_joints.put,
+            clock=pub_clock.put,
+            world_status=pub_status.put,
+            mocap_tick=wait_acks if (wait_nodes and pacing == Pacing.LOCKSTEP) else None,
+        )
+        runner = SitlRunner(cfg, autopilot, sinks, pacing=pacing, speed_factor=args.speed, world_status_rate_hz=args.status_rate)
+        pacer = Pacer(pacing, args.speed)
+        # Realtime: small chunks so commands and sleeps stay fine-grained; lockstep: one mocap period.
+        chunk_us = 2000 if pacing == Pacing.REALTIME else 10_000
+        end_us = None if args.duration is None else int(round(args.duration * 1e6))
+        log.info("sitl %s: pacing %s x%.2f, physics %.0f Hz, keys %s/...", keys.vehicle, pacing.value, args.speed,
+                 cfg.sitl.physics_rate_hz, keys.prefix)
+        try:
+            pacer.restart(0)
+            while not stop.is_set():
+                drain_commands()
+                target = runner.t_us + chunk_us
+                if end_us is not None:
+                    target = min(target, end_us)
+                runner.step(target)
+                pacer.wait_until(runner.t_us)
+                if end_us is not None and runner.t_us >= end_us:
+                    break
+        finally:
+            for closer in (mb_joints.undeclare, mb_grip.undeclare, *( [mb_ack.undeclare] if mb_ack else [])):
+                closer()
+            for pub in (pub_mocap, pub_joints, pub_clock, pub_status):
+                pub.undeclare()
+            if runner is not None:
+                log.info("sitl stopped at t=%.3f s; rejected commands %d, decode errors %d", runner.t_us * 1e-6,
+                         runner.rejected_commands, mb_joints.decode_errors + mb_grip.decode_errors)
+                runner.close()
+            close = getattr(autopilot, "close", None)
+            if callable(close):
+                close()
+    if failure:
+        print(f"uam sitl: {failure[0]}", file=sys.stderr)
+        return 3
+    return 0
