@@ -58,7 +58,7 @@ def build_autopilot(cfg, instance: int):
     import importlib
     import importlib.util
 
-    if importlib.util.find_spec("sitl.autopilot.autopilot") is None:
+    if importlib.util.find_spec("sitl.autopilot") is None or importlib.util.find_spec("sitl.autopilot.autopilot") is None:
         return None
     return importlib.import_module("sitl.autopilot.autopilot").build_autopilot(cfg, instance)
 
@@ -156,12 +156,18 @@ def run(args: argparse.Namespace) -> int:
                  cfg.sitl.physics_rate_hz, keys.prefix)
         try:
             pacer.restart(0)
+            wall0 = time.monotonic()
             while not stop.is_set():
                 drain_commands()
                 target = runner.t_us + chunk_us
                 if end_us is not None:
                     target = min(target, end_us)
                 runner.step(target)
+                if pacing == Pacing.REALTIME and callable(getattr(autopilot, "wait_io", None)):
+                    # Wait on the autopilot's MAVLink sockets (select) rather than sleeping: commands are answered at once.
+                    deadline = wall0 + runner.t_us * 1e-6 / args.speed
+                    while (left := deadline - time.monotonic()) > 0.0:
+                        autopilot.wait_io(left)
                 pacer.wait_until(runner.t_us)
                 if end_us is not None and runner.t_us >= end_us:
                     break
