@@ -11,10 +11,10 @@ Per physics step at sim time t (the world's state at t), in this order:
 2. GPS due (scenario.gps_rate_hz): ``autopilot.on_gps(gps)``.
 3. Mocap measurement due: the truth at t is measured now and published at
    t + mocap_latency_ms.
-4. Mocap tick t_k (every 1/mocap_rate_hz): sinks.clock(Clock(t_k)), then
-   sinks.mocap(sample measured at t_k - latency), then sinks.mocap_tick(t_k)
-   (the lockstep gate's hook, docs/lockstep.md).
-5. Joint state due (scenario.joint_state_rate_hz), world status due.
+4. Joint state due (scenario.joint_state_rate_hz), world status due.
+5. Mocap tick t_k (every 1/mocap_rate_hz): sinks.mocap(sample measured at
+   t_k - latency), then sinks.clock(Clock(t_k)) as the end-of-tick marker,
+   then sinks.mocap_tick(t_k) (the lockstep gate's hook, docs/lockstep.md).
 6. ``autopilot.service_links(t)``.
 7. One physics step t -> t + dt.
 """
@@ -167,22 +167,25 @@ class SitlRunner:
                 ap.on_gps(sample)
         if self._t_mocap_meas.due(t):
             self._mocap_queue.append(self.mocap.measure(world.truth()))
+        if self._t_joints.due(t) and sinks.joint_state is not None:
+            sinks.joint_state(self.encoders.measure(t, world.arms))
+        if self._t_status.due(t) and sinks.world_status is not None:
+            sinks.world_status(self.status())
         if self._t_mocap_pub.due(t):
-            if sinks.clock is not None:
-                sinks.clock(Clock(t_us=t, seq=self._clock_seq, pacing=self.pacing, speed_factor=self.speed_factor))
-            self._clock_seq += 1
             due = t - self.mocap_latency_us
             q = self._mocap_queue
             while q and q[0].t_us <= due:
                 sample = q.popleft()
                 if sinks.mocap is not None:
                     sinks.mocap(sample)
+            # The Clock comes last: it marks the end of tick t, so a consumer that
+            # reads in arrival order (uam.transport.OrderedInbox) has every sample
+            # stamped <= t by the time it sees the tick (docs/lockstep.md).
+            if sinks.clock is not None:
+                sinks.clock(Clock(t_us=t, seq=self._clock_seq, pacing=self.pacing, speed_factor=self.speed_factor))
+            self._clock_seq += 1
             if sinks.mocap_tick is not None:
                 sinks.mocap_tick(t)
-        if self._t_joints.due(t) and sinks.joint_state is not None:
-            sinks.joint_state(self.encoders.measure(t, world.arms))
-        if self._t_status.due(t) and sinks.world_status is not None:
-            sinks.world_status(self.status())
         self._next_event_us = min(tk.next_us for tk in self._tickers)
 
     # ------------------------------------------------------------- output
