@@ -1,0 +1,1 @@
+"""Cascaded multicopter control as PX4: position -> velocity -> attitude -> rate -> mixer."""

@@ -1,0 +1,304 @@
+"""UDP MAVLink links as PX4 SITL: bound to a local port, sending to a remote port.
+
+Each link frames datagrams itself (so a truncated or corrupt frame never eats
+the next one), decodes with pymavlink's generated classes, and checks MAVLink 2
+signatures with its own verification: the signature is verified FIRST and only
+then is the stream's timestamp advanced (pymavlink 2.4.50's check_signature
+stores the timestamp before verifying, so one forged far-future frame with a
+genuine sender's ids would lock that sender out).
+
+Wall time is used here only for the outgoing signing timestamp (MAVLink
+signing timestamps are wall-clock based: 10 us units since 2015-01-01); no
+autopilot logic depends on it.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import select
+import socket
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+# PX4 accepts these unsigned once signing is on (mavlink_sign_control / accept_unsigned).
+UNSIGNED_ALLOWLIST = frozenset({
+    mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+    mavlink2.MAVLINK_MSG_ID_RADIO_STATUS,
+    mavlink2.MAVLINK_MSG_ID_ADSB_VEHICLE,
+    mavlink2.MAVLINK_MSG_ID_COLLISION,
+})
+_SIGNING_EPOCH_S = 1420070400  # 2015-01-01 UTC
+_NEW_STREAM_WINDOW = 6_000_000  # 60 s in 10 us units (as the MAVLink C library and pymavlink)
+
+
+def wall_signing_timestamp() -> int:
+    return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
+
+
+@dataclass
+class LinkCounters:
+    rx_datagrams: int = 0
+    rx_bytes: int = 0
+    rx_messages: int = 0
+    rx_bad_crc: int = 0
+    rx_unknown_msg: int = 0
+    rx_malformed: int = 0  # bad header, truncated, garbage bytes, undecodable payload
+    rx_unsigned_dropped: int = 0
+    rx_bad_signature: int = 0
+    rx_replay: int = 0
+    rx_unsigned_allowed: int = 0
+    tx_messages: int = 0
+    tx_errors: int = 0
+
+    def dropped(self) -> int:
+        return (self.rx_bad_crc + self.rx_unknown_msg + self.rx_malformed + self.rx_unsigned_dropped
+                + self.rx_bad_signature + self.rx_replay)
+
+
+class Signing:
+    """MAVLink 2 signing state shared by all links of one autopilot (one key, one tx timestamp)."""
+
+    def __init__(self, key: bytes) -> None:
+        if len(key) != 32:
+            raise ValueError("MAVLink signing key must be 32 bytes")
+        self.key = bytes(key)
+        self.tx_timestamp = wall_signing_timestamp()
+        self.streams: dict[tuple[int, int, int], int] = {}
+
+    def next_tx_timestamp(self) -> int:
+        self.tx_timestamp = max(self.tx_timestamp + 1, wall_signing_timestamp())
+        return self.tx_timestamp
+
+    def sign(self, frame: bytes, link_id: int) -> bytes:
+        """frame: a complete unsigned-layout MAVLink 2 frame whose incompat flag already has SIGNED set."""
+        ts = self.next_tx_timestamp()
+        body = frame + bytes([link_id]) + ts.to_bytes(6, "little")
+        return body + hashlib.sha256(self.key + body).digest()[:6]
+
+    def verify(self, frame: bytes, sysid: int, compid: int) -> str:
+        """'ok', 'bad' (signature mismatch), 'replay' (timestamp not newer) or 'old' (new stream too old)."""
+        if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
+            return "bad"
+        link_id = frame[-13]
+        ts = int.from_bytes(frame[-12:-6], "little")
+        key = (link_id, sysid, compid)
+        last = self.streams.get(key)
+        if last is not None:
+            if ts <= last:
+                return "replay"
+        elif ts + _NEW_STREAM_WINDOW < self.tx_timestamp:
+            return "old"
+        # Verified: only now advance the stream (and our own clock, as the C library does).
+        self.streams[key] = ts
+        self.tx_timestamp = max(self.tx_timestamp, ts)
+        return "ok"
+
+
+class _Sink:
+    """File-like for pymavlink's encoder: keeps the last packed frame."""
+
+    __slots__ = ("data",)
+
+    def __init__(self) -> None:
+        self.data = b""
+
+    def write(self, data: bytes) -> None:
+        self.data = bytes(data)
+
+
+Handler = Callable[["MavlinkLink", object, tuple[str, int]], None]
+
+
+class MavlinkLink:
+    """One UDP MAVLink link."""
+
+    def __init__(self, name: str, local_port: int, remote_host: str, remote_port: int,
+                 sysid: int, compid: int, signing: Signing | None, link_id: int,
+                 bind_host: str = "0.0.0.0") -> None:
+        self.name = name
+        self.local_port = local_port
+        self.remote = (remote_host, remote_port)
+        self.signing = signing
+        self.link_id = link_id & 0xFF
+        self.counters = LinkCounters()
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 0)
+        self.sock.bind((bind_host, local_port))
+        self.sock.setblocking(False)
+        self._sink = _Sink()
+        self.enc = mavlink2.MAVLink(self._sink, srcSystem=sysid, srcComponent=compid)
+        self.dec = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.peers: dict[tuple[str, int], float] = {}  # learned senders -> last rx (wall, for expiry only)
+        self.last_rx_wall: float | None = None
+
+    # ---------------------------------------------------------------- tx
+    def encode(self, msg) -> bytes:
+        if self.signing is not None:
+            # pymavlink's own outgoing signer, fed with our shared, monotonic timestamp.
+            sig = self.enc.signing
+            sig.secret_key = self.signing.key
+            sig.sign_outgoing = True
+            sig.link_id = self.link_id
+            sig.timestamp = self.signing.next_tx_timestamp()
+        self.enc.send(msg)
+        return self._sink.data
+
+    def destinations(self) -> list[tuple[str, int]]:
+        dests = [self.remote]
+        for p in self.peers:
+            if p != self.remote:
+                dests.append(p)
+        return dests
+
+    def send(self, msg) -> None:
+        try:
+            frame = self.encode(msg)
+        except Exception:  # noqa: BLE001 - a value out of a field's range must not stop the autopilot
+            self.counters.tx_errors += 1
+            return
+        self.send_frame(frame)
+
+    def send_frame(self, frame: bytes) -> None:
+        for dest in self.destinations():
+            try:
+                self.sock.sendto(frame, dest)
+                self.counters.tx_messages += 1
+            except OSError:
+                self.counters.tx_errors += 1
+
+    # ---------------------------------------------------------------- rx
+    def receive(self, handler: Handler, max_datagrams: int = 1000) -> int:
+        """Drain the socket; call handler(link, msg, addr) per accepted message. Returns messages handled."""
+        n = 0
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED, errno.EAGAIN):
+                    continue
+                break
+            self.counters.rx_datagrams += 1
+            self.counters.rx_bytes += len(data)
+            now = time.monotonic()
+            for msg in self._frames(data):
+                if addr not in self.peers and len(self.peers) >= 8:
+                    self._expire_peers(now)
+                if len(self.peers) < 8 or addr in self.peers:
+                    self.peers[addr] = now
+                self.last_rx_wall = now
+                n += 1
+                handler(self, msg, addr)
+        return n
+
+    def _expire_peers(self, now: float) -> None:
+        for p, t in list(self.peers.items()):
+            if now - t > 10.0:
+                del self.peers[p]
+
+    def _frames(self, data: bytes) -> Iterable[object]:
+        c = self.counters
+        i = 0
+        n = len(data)
+        garbage = False
+        while i < n:
+            magic = data[i]
+            if magic == 0xFD:
+                if n - i < 12:
+                    c.rx_malformed += 1
+                    return
+                plen = data[i + 1]
+                iflags = data[i + 2]
+                if iflags & ~mavlink2.MAVLINK_IFLAG_SIGNED:
+                    c.rx_malformed += 1
+                    i += 1
+                    continue
+                signed = bool(iflags & mavlink2.MAVLINK_IFLAG_SIGNED)
+                flen = 12 + plen + (13 if signed else 0)
+            elif magic == 0xFE:
+                if n - i < 8:
+                    c.rx_malformed += 1
+                    return
+                plen = data[i + 1]
+                signed = False
+                flen = 8 + plen
+            else:
+                if not garbage:
+                    c.rx_malformed += 1
+                    garbage = True
+                i += 1
+                continue
+            garbage = False
+            if i + flen > n:
+                c.rx_malformed += 1  # truncated
+                i += 1
+                continue
+            frame = data[i:i + flen]
+            try:
+                msg = self.dec.decode(bytearray(frame))
+            except mavlink2.MAVError as exc:
+                text = str(exc)
+                if "CRC" in text:
+                    c.rx_bad_crc += 1
+                elif "unknown MAVLink message ID" in text:
+                    c.rx_unknown_msg += 1
+                else:
+                    c.rx_malformed += 1
+                i += 1
+                continue
+            except Exception:  # noqa: BLE001 - any undecodable payload is a dropped frame
+                c.rx_malformed += 1
+                i += 1
+                continue
+            i += flen
+            if msg is None:
+                c.rx_malformed += 1
+                continue
+            if self.signing is not None and not self._accept_signed(frame, msg, signed):
+                continue
+            c.rx_messages += 1
+            yield msg
+
+    def _accept_signed(self, frame: bytes, msg, signed: bool) -> bool:
+        c = self.counters
+        msgid = msg.get_msgId()
+        if signed:
+            verdict = self.signing.verify(frame, msg.get_srcSystem(), msg.get_srcComponent())
+            if verdict == "ok":
+                return True
+            if msgid in UNSIGNED_ALLOWLIST:
+                c.rx_unsigned_allowed += 1
+                return True
+            if verdict == "bad":
+                c.rx_bad_signature += 1
+            else:
+                c.rx_replay += 1
+            return False
+        if msgid in UNSIGNED_ALLOWLIST:
+            c.rx_unsigned_allowed += 1
+            return True
+        c.rx_unsigned_dropped += 1
+        return False
+
+    def close(self) -> None:
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+
+def wait_readable(links: Iterable[MavlinkLink], timeout_s: float) -> bool:
+    """Block on the links' sockets until one is readable or timeout_s passes (no sleep polling)."""
+    socks = [l.sock for l in links]
+    if not socks:
+        return False
+    try:
+        r, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
+    except (OSError, ValueError):
+        return False
+    return bool(r)

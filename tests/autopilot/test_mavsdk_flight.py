@@ -1,0 +1,113 @@
+"""Acceptance: MAVSDK-Python flies the SITL autopilot over real UDP (position source: simulated GPS)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import pytest
+
+from tests.autopilot.sitl_proc import SitlProcess, random_instance
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+from mavsdk.plugins.offboard import Attitude, PositionNedYaw  # noqa: E402
+from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
+
+
+async def wait_until(fn, pred, timeout: float, what: str, period: float = 0.05):
+    t_end = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < t_end:
+        last = await fn()
+        if pred(last):
+            return last
+        await asyncio.sleep(period)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}; last value {last!r}")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
+def test_mavsdk_takeoff_offboard_position_attitude_land() -> None:
+    sp = SitlProcess(random_instance(), ["sitl.position_source=gps"])
+    timings: dict[str, float] = {}
+    try:
+        asyncio.run(_fly(sp, timings))
+    finally:
+        err = sp.stop()
+    print("timings", timings)
+    assert "Traceback" not in err, err[-3000:]
+
+
+async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as m:
+        t0 = time.monotonic()
+        await m.add_any_connection(f"udpin://0.0.0.0:{sp.port('api')}")
+        system = await m.first_autopilot(timeout_s=20.0)
+        assert system is not None, "no autopilot discovered"
+        timings["connect_s"] = time.monotonic() - t0
+        tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+        await wait_until(tel.health_all_ok, bool, 20.0, "health all OK")
+        timings["health_ok_s"] = time.monotonic() - t0
+        h = await tel.health()
+        assert h.is_local_position_ok and h.is_global_position_ok and h.is_home_position_ok and h.is_armable
+
+        await act.set_takeoff_altitude(1.0)
+        assert abs(await act.get_takeoff_altitude() - 1.0) < 1e-6
+        assert not await tel.armed()
+        t = time.perf_counter()
+        await act.arm()
+        timings["arm_call_ms"] = (time.perf_counter() - t) * 1e3
+        await wait_until(tel.armed, bool, 3.0, "armed")
+
+        await act.takeoff()
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.TAKEOFF, 3.0, "TAKEOFF mode")
+        await wait_until(tel.in_air, bool, 5.0, "in air")
+        pos = await wait_until(tel.position, lambda p: p.relative_altitude_m > 0.7, 15.0, "climb to ~1 m")
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.HOLD, 10.0, "HOLD after takeoff")
+        await asyncio.sleep(2.0)
+        pv = await tel.position_velocity_ned()
+        alt = -pv.position.down_m
+        assert 0.6 < (await tel.position()).relative_altitude_m < 1.5, "not holding about 1 m"
+        n0, e0, d0 = pv.position.north_m, pv.position.east_m, pv.position.down_m
+
+        # Offboard position: 1 m north of where it hovers.
+        await off.set_position_ned(PositionNedYaw(n0, e0, d0, 0.0))
+        await off.start()
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.OFFBOARD, 3.0, "OFFBOARD")
+        await off.set_position_ned(PositionNedYaw(n0 + 1.0, e0, d0, 0.0))
+        await wait_until(tel.position_velocity_ned,
+                         lambda p: math.hypot(p.position.north_m - (n0 + 1.0), p.position.east_m - e0) < 0.3
+                         and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.3,
+                         15.0, "arrive 1 m north")
+        await asyncio.sleep(1.0)
+        moved = (await tel.position_velocity_ned()).position
+        assert math.hypot(moved.north_m - n0, moved.east_m - e0) > 0.7
+
+        # Attitude setpoints: level, hover thrust, 2 s.
+        param = ParamAsync(system)
+        hover = await param.get_param_float("MPC_THR_HOVER")
+        await off.set_attitude(Attitude(0.0, 0.0, 0.0, hover))
+        t_att = time.monotonic()
+        while time.monotonic() - t_att < 2.0:
+            assert await tel.flight_mode() == FlightMode.OFFBOARD
+            assert await tel.in_air()
+            e = await tel.attitude_euler()
+            assert abs(e.roll_deg) < 5.0 and abs(e.pitch_deg) < 5.0
+            await asyncio.sleep(0.1)
+        assert (await tel.position()).relative_altitude_m > 0.2, "fell during hover-thrust attitude offboard"
+
+        await off.stop()
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.HOLD, 3.0, "HOLD after offboard stop")
+        await act.land()
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.LAND, 3.0, "LAND")
+        await wait_until(tel.landed_state, lambda s: s == LandedState.LANDING, 3.0, "landed state LANDING")
+        await wait_until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 20.0, "on ground")
+        await wait_until(tel.in_air, lambda v: not v, 3.0, "not in air")
+        await wait_until(tel.armed, lambda v: not v, 6.0, "auto disarm")
