@@ -18,6 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "config": ("uam.commands.config_cmd", "print or check the resolved configuration"),
     "keys": ("uam.commands.keys_cmd", "list the Zenoh keys, their message types, producers and consumers"),
     "sitl": ("uam.commands.sitl_cmd", "the simulated world (JSBSim vehicle, arms, rod, sensors) on Zenoh"),
+    "bridge": ("uam.commands.bridge_cmd", "MAVLink <-> Zenoh bridge: owns the FCU link, forwards GCS/API traffic"),
 }
 
 

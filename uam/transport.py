@@ -25,7 +25,14 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
-from bridge.msgs import Message, MessageDecodeError, ServiceReply, ServiceResult, decode, encode
+from bridge.msgs import (
+    Message,
+    MessageDecodeError,
+    ServiceReply,
+    ServiceResult,
+    decode,
+    encode,
+)
 from uam.config.links import ZenohConfig
 
 log = logging.getLogger(__name__)

@@ -1,0 +1,907 @@
+"""The bridge process: the only owner of the FCU link (MAVROS-like). Thin I/O wrapper.
+
+One thread runs one loop: ``select()`` on the FCU / GCS / API sockets and on a
+wakeup pipe that Zenoh callbacks poke after copying a sample into the OrderedInbox
+(uam/transport.py). No sleep polling; timers (heartbeat, retries, watchdog,
+link loss, status) set the select timeout. Everything that decides anything
+is in the pure modules: endpoints/url.py, framing.py, routing.py, signing.py,
+convert.py, operations.py, watchdog.py, timesync.py, px4.py.
+
+Subscribes (Zenoh):  setpoint/attitude, mocap, clock, lockstep/ack (lockstep pacing)
+Publishes  (Zenoh):  fcu/state, fcu/attitude, fcu/local_position, fcu/statustext,
+                     fcu/command_ack, fcu/timesync, bridge/event, bridge/status,
+                     lockstep/ack (lockstep pacing, docs/lockstep.md)
+Serves     (Zenoh):  fcu/cmd/{arm,mode,takeoff,land,hold,param,offboard}
+MAVLink:             fcu_url (owned), gcs_urls / api_urls (raw forwarding, routed)
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import select
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bridge import convert, px4
+from bridge.endpoints.io import Endpoint, open_endpoint
+from bridge.endpoints.url import EndpointSpec, parse_endpoint_url
+from bridge.framing import Frame, Framer, as_v2_unsigned
+from bridge.msgs import (
+    ArmRequest,
+    AttitudeSetpoint,
+    BridgeEvent,
+    BridgeStatus,
+    Clock,
+    CommandAck,
+    EmptyRequest,
+    FcuAttitude,
+    FcuLocalPosition,
+    FcuState,
+    Keys,
+    LandedState,
+    LockstepAck,
+    MocapSample,
+    OffboardRequest,
+    Pacing,
+    ParamRequest,
+    ServiceReply,
+    ServiceResult,
+    SetModeRequest,
+    StatusText,
+    TakeoffRequest,
+    TimesyncEstimate,
+    vehicle_name_for_instance,
+)
+from bridge.operations import (
+    NAN,
+    GetParam,
+    OperationRunner,
+    SendCommand,
+    SetParam,
+    StepResult,
+    result_name,
+)
+from bridge.routing import Router
+from bridge.signing import Signer, Verifier, key_from_hex
+from bridge.timesync import TimesyncEstimator
+from bridge.watchdog import SetpointWatchdog
+from uam.config import UamConfig
+
+log = logging.getLogger("bridge")
+
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_TYPE_GCS = 6
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+CAP_PARAM_ENCODE_BYTEWISE = 16
+CAP_PARAM_ENCODE_C_CAST = 131072
+
+# message ids the bridge itself consumes from the FCU (everything else is only forwarded)
+_CONSUMED = {0, 1, 22, 31, 32, 33, 77, 111, 147, 148, 242, 245, 253}
+
+
+@dataclass
+class FcuView:
+    connected: bool = False
+    armed: bool = False
+    mode: str = ""
+    landed_state: LandedState = LandedState.UNDEFINED
+    system_status: int = 0
+    battery_voltage_v: float = math.nan
+    battery_remaining_frac: float = math.nan
+    last_heartbeat: float = -math.inf
+    last_boot_ms: int = -1
+    home_amsl_m: float | None = None
+    home_from_global: float | None = None
+    bytewise_params: bool = True
+
+
+class BridgeNode:
+    def __init__(self, cfg: UamConfig, session: Any, instance: int = 0, speed: float = 1.0,
+                 pacing: str = "realtime", lockstep_wait_for: tuple[str, ...] = ("controller",)) -> None:
+        self.cfg = cfg
+        b = cfg.bridge
+        self.b = b
+        self.session = session
+        self.instance = instance
+        self.speed = speed
+        self.pacing = pacing
+        # lockstep (docs/lockstep.md): ack each clock tick once the listed nodes acked it and
+        # everything they sent up to it has been forwarded to the FCU
+        self.lockstep = pacing == "lockstep"
+        self.lockstep_wait_for = tuple(lockstep_wait_for)
+        self._ticks: collections.deque[int] = collections.deque()
+        self._acked_by: dict[str, int] = {}
+        self.keys = Keys(vehicle_name_for_instance(cfg.vehicle.name, instance))
+        self.t0 = time.monotonic()
+        self.c: collections.Counter[str] = collections.Counter()
+        self._stop = False
+        self.events: list[BridgeEvent] = []
+
+        # ---- MAVLink: dialect objects (explicit, never the global dialect switch)
+        self.mav = mavlink2.MAVLink(None, srcSystem=b.system_id, srcComponent=b.component_id)
+        self.decoder = mavlink2.MAVLink(None)
+        self.stream_ids: dict[int, float] = {}
+        for name, rate in b.stream_rates_hz.items():
+            msgid = getattr(mavlink2, f"MAVLINK_MSG_ID_{name.upper()}", None)
+            if msgid is None:
+                raise ValueError(f"bridge.stream_rates_hz: {name!r} is not a MAVLink common message name")
+            self.stream_ids[msgid] = rate
+        self.signer: Signer | None = None
+        self.verifier: Verifier | None = None
+        if b.signing_key_hex:
+            key = key_from_hex(b.signing_key_hex)
+            self.signer = Signer(key, b.signing_link_id)
+            self.verifier = Verifier(key)
+
+        # ---- endpoints
+        self.specs: dict[str, EndpointSpec] = {"fcu": parse_endpoint_url(b.fcu_url).with_port_offset(instance)}
+        for i, url in enumerate(b.gcs_urls):
+            self.specs[f"gcs{i}"] = parse_endpoint_url(url).with_port_offset(instance)
+        for i, url in enumerate(b.api_urls):
+            self.specs[f"api{i}"] = parse_endpoint_url(url).with_port_offset(instance)
+        self.endpoints: dict[str, Endpoint] = {}
+        try:
+            for name, spec in self.specs.items():
+                ep = open_endpoint(name, spec)
+                ep.on_peer = self._on_peer
+                self.endpoints[name] = ep
+        except Exception:
+            for ep in self.endpoints.values():
+                ep.close()
+            raise
+        self.fcu = self.endpoints["fcu"]
+        self.framers: dict[str, Framer] = {}
+        self.router = Router(b.system_id, b.component_id)
+
+        # ---- state and pure helpers
+        self.fcu_view = FcuView()
+        self.watchdog = SetpointWatchdog(b.setpoint_timeout_s)
+        self.timesync = TimesyncEstimator(max_rtt_ns=int(b.timesync_max_rtt_ms * 1e6))
+        self._ts_sent: collections.deque[int] = collections.deque(maxlen=16)
+        self.runner = OperationRunner(self._send_command, self._send_param_set, self._send_param_read,
+                                      bytewise_params=lambda: self.fcu_view.bytewise_params)
+        self._resync_running = False
+        self._resync_again = False
+        self._last_sp_t_us = -1
+        self._last_mocap_t_us = -1
+        self._vision_next_due_us: int | None = None
+        self._vision_period_us = 1e6 / b.vision_rate_hz
+        self._vision_reset_counter = 0
+        self._clock: Clock | None = None
+        self._clock_at = 0.0
+        self._statustext_chunks: dict[int, list[str]] = {}
+        self.seq: collections.Counter[str] = collections.Counter()
+        self.frames_to_fcu = 0
+        now = time.monotonic()
+        self._next_heartbeat = now
+        self._next_hello = now
+        self._next_status = now + 1.0 / b.status_rate_hz
+        self._next_timesync = now + 0.1 if b.timesync_rate_hz > 0 else math.inf
+
+        # ---- Zenoh
+        self.pubs: dict[str, Any] = {}
+        self.inbox: Any = None
+        self.services: dict[str, Any] = {}
+        self.wakeup = None
+        if session is not None:
+            self._open_zenoh(session)
+
+    # ================================================================ Zenoh
+    def _open_zenoh(self, session: Any) -> None:
+        from uam.transport import (
+            DeferredServiceServer,
+            OrderedInbox,
+            SelectableEvent,
+            TypedPublisher,
+        )
+
+        self.wakeup = SelectableEvent()
+        k = self.keys
+        for topic, cls in (("fcu_state", FcuState), ("fcu_attitude", FcuAttitude),
+                           ("fcu_local_position", FcuLocalPosition), ("fcu_statustext", StatusText),
+                           ("fcu_command_ack", CommandAck), ("fcu_timesync", TimesyncEstimate),
+                           ("bridge_event", BridgeEvent), ("bridge_status", BridgeStatus)):
+            self.pubs[topic] = TypedPublisher(session, k.key(topic), cls)
+        # One inbox for every input, in arrival order across keys (docs/lockstep.md: per-key
+        # callbacks run on their own threads and lose that order); its callbacks only append.
+        self.inbox = OrderedInbox(session, capacity=4096, wakeup=self.wakeup)
+        self.inbox.subscribe("setpoint_attitude", k.setpoint_attitude, AttitudeSetpoint)
+        self.inbox.subscribe("mocap", k.mocap, MocapSample)
+        self.inbox.subscribe("clock", k.clock, Clock)
+        if self.lockstep:
+            self.inbox.subscribe("lockstep_ack", k.lockstep_ack, LockstepAck)
+            self.pubs["lockstep_ack"] = TypedPublisher(session, k.lockstep_ack, LockstepAck)
+        for topic, cls, handler in (
+            ("fcu_cmd_arm", ArmRequest, self._svc_arm),
+            ("fcu_cmd_mode", SetModeRequest, self._svc_mode),
+            ("fcu_cmd_takeoff", TakeoffRequest, self._svc_takeoff),
+            ("fcu_cmd_land", EmptyRequest, self._svc_land),
+            ("fcu_cmd_hold", EmptyRequest, self._svc_hold),
+            ("fcu_cmd_param", ParamRequest, self._svc_param),
+            ("fcu_cmd_offboard", OffboardRequest, self._svc_offboard),
+        ):
+            self.services[topic] = DeferredServiceServer(session, k.key(topic), cls, handler, self.wakeup)
+
+    def _publish(self, topic: str, msg_cls: type, **fields: Any) -> None:
+        pub = self.pubs.get(topic)
+        seq = self.seq[topic]
+        self.seq[topic] += 1
+        msg = msg_cls(seq=seq, **fields)
+        if topic == "bridge_event":
+            self.events.append(msg)
+            del self.events[:-100]
+        if pub is not None:
+            try:
+                pub.put(msg)
+            except Exception:
+                self.c["zenoh_publish_errors"] += 1
+
+    def t_us(self) -> int:
+        """The bridge's stamp for what it generates: the run's clock when heard, else its own uptime."""
+        run = self._run_now_us(time.monotonic())
+        if run is not None:
+            return max(0, run)
+        return int((time.monotonic() - self.t0) * 1e6 * self.speed)
+
+    def _run_now_us(self, now: float) -> int | None:
+        clk = self._clock
+        if clk is None:
+            return None
+        if clk.pacing is Pacing.LOCKSTEP:
+            return clk.t_us
+        if now - self._clock_at > 2.0:
+            return None  # the clock source went quiet: no age checks against it
+        return int(clk.t_us + (now - self._clock_at) * 1e6 * (clk.speed_factor or 1.0))
+
+    def event(self, kind: str, detail: str = "") -> None:
+        log.info("event %s %s", kind, detail)
+        self.c[f"event_{kind}"] += 1
+        self._publish("bridge_event", BridgeEvent, t_us=self.t_us(), kind=kind, detail=detail)
+
+    def _on_peer(self, link: str, text: str) -> None:
+        self.event("endpoint_peer", f"{link}: {text}")
+
+    # ================================================================ loop
+    def stop(self) -> None:
+        self._stop = True
+        if self.wakeup is not None:
+            self.wakeup.set()
+
+    def run(self, duration_s: float | None = None) -> None:
+        end = time.monotonic() + duration_s if duration_s is not None else math.inf
+        while not self._stop:
+            now = time.monotonic()
+            if now >= end:
+                break
+            deadline = min(self._timers(now), end)
+            rfds: dict[int, Endpoint | None] = {}
+            wfds: dict[int, Endpoint] = {}
+            if self.wakeup is not None:
+                rfds[self.wakeup.fileno()] = None
+            for ep in self.endpoints.values():
+                for fd in ep.read_fds():
+                    rfds[fd] = ep
+                for fd in ep.write_fds():
+                    wfds[fd] = ep
+            timeout = max(0.0, deadline - time.monotonic())
+            try:
+                readable, writable, _ = select.select(list(rfds), list(wfds), [], timeout)
+            except InterruptedError:
+                continue
+            except (OSError, ValueError):  # an fd closed under us (reconnect): rebuild the set
+                self.c["select_errors"] += 1
+                continue
+            now = time.monotonic()
+            if self.wakeup is not None and (self.wakeup.is_set() or self.wakeup.fileno() in readable):
+                self._on_zenoh(now)
+            for fd in readable:
+                ep = rfds.get(fd)
+                if ep is None:
+                    continue
+                try:
+                    chunks = ep.on_readable(fd, now)
+                except Exception:
+                    log.exception("%s: read failed", ep.name)
+                    self.c["read_exceptions"] += 1
+                    continue
+                for link, data, datagram, addr in chunks:
+                    self._on_bytes(ep, link, data, datagram, now, addr)
+            for fd in writable:
+                ep = wfds.get(fd)
+                if ep is not None:
+                    ep.on_writable(fd, now)
+
+    def close(self) -> None:
+        reason = "bridge shutting down"
+        for svc in self.services.values():
+            try:
+                svc.fail_pending(reason, self.t_us())
+            except Exception:
+                log.exception("fail_pending")
+        self.runner.abort_all(StepResult(ServiceResult.ERROR, reason))
+        for obj in [*([self.inbox] if self.inbox is not None else []), *self.services.values(), *self.pubs.values()]:
+            try:
+                obj.undeclare()
+            except Exception:
+                pass
+        for ep in self.endpoints.values():
+            ep.close()
+        if self.wakeup is not None:
+            self.wakeup.close()
+
+    def _timers(self, now: float) -> float:
+        """Run what is due; return the next deadline."""
+        b = self.b
+        if now >= self._next_heartbeat:
+            self._send_heartbeat()
+            self._next_heartbeat = now + 1.0 / b.heartbeat_rate_hz
+        fv = self.fcu_view
+        if fv.connected and now - fv.last_heartbeat > b.heartbeat_timeout_s:
+            fv.connected = False
+            self.event("fcu_lost", f"no HEARTBEAT for {b.heartbeat_timeout_s:.1f} s")
+            self._publish_state()
+        if now >= self._next_timesync:
+            self._send_timesync_request(now)
+            self._next_timesync = now + 1.0 / b.timesync_rate_hz
+        if now >= self._next_status:
+            self._publish_status()
+            self._next_status = now + 1.0 / b.status_rate_hz
+        ev = self.watchdog.check(now * self.speed)
+        if ev:
+            self.c["setpoint_timeouts"] += 1
+            self.event("setpoint_timeout", f"no setpoint for {b.setpoint_timeout_s:.2f} s: forwarding stopped")
+        if self.lockstep and self._clock is None and now >= self._next_hello:
+            # Hello (an ack of t_us = 0) until the clock starts, once the nodes we wait for
+            # said theirs: the sitl starts its lockstep clock only when the chain is up.
+            if all(n in self._acked_by for n in self.lockstep_wait_for):
+                self._publish("lockstep_ack", LockstepAck, t_us=0, node="bridge", mavlink_sent=self.frames_to_fcu)
+            self._next_hello = now + 0.2
+        self.runner.tick(now)
+        for name, ep in self.endpoints.items():
+            for gone in ep.tick(now):
+                self.router.forget_link(gone)
+                self.framers.pop(gone, None)
+        deadline = min(self._next_heartbeat, self._next_status, self._next_timesync, self.runner.next_deadline())
+        if self.lockstep and self._clock is None:
+            deadline = min(deadline, self._next_hello)
+        if fv.connected:
+            deadline = min(deadline, fv.last_heartbeat + b.heartbeat_timeout_s + 1e-3)
+        wd = self.watchdog.deadline()
+        if wd is not None:
+            deadline = min(deadline, wd / self.speed + 1e-4)
+        for ep in self.endpoints.values():
+            deadline = min(deadline, ep.next_deadline())
+        return deadline
+
+    # ============================================================ MAVLink in
+    def _on_bytes(self, ep: Endpoint, link: str, data: bytes, datagram: bool, now: float,
+                  addr: object = None) -> bool:
+        """Frame and handle received bytes; True if they held at least one valid frame."""
+        framer = self.framers.get(link)
+        if framer is None:
+            framer = self.framers[link] = Framer()
+        frames = framer.feed(data, datagram)
+        if frames and addr is not None:
+            ep.accept_peer(addr)  # only a sender of valid MAVLink becomes the peer
+        for frame in frames:
+            try:
+                self._on_frame(ep, link, frame, now)
+            except Exception:  # a bug in handling one frame must not stop the link
+                log.exception("%s: frame msgid %d", link, frame.msgid)
+                self.c["frame_exceptions"] += 1
+        return bool(frames)
+
+    def _on_frame(self, ep: Endpoint, link: str, f: Frame, now: float) -> None:
+        from_fcu = ep is self.fcu
+        self.c[f"rx_frames_{ep.name}"] += 1
+        if from_fcu and self.verifier is not None:
+            if not self.verifier.verify(f):
+                self.c["fcu_rx_signing_rejected"] += 1
+                return
+            if f.signed:
+                self.signer.observe(Verifier.timestamp_of(f))
+        self.router.learn(link, f.sysid, f.compid)
+        ts, tc = f.target()
+        decision = self.router.route(link, ts, tc, self._all_links())
+        for dest in decision.links:
+            self._forward(dest, f)
+        if not decision.links and ts != 0 and not decision.to_self:
+            self.c["route_no_target"] += 1
+        if (from_fcu and decision.to_self and f.msgid in _CONSUMED and f.sysid == self.b.target_system_id):
+            try:
+                msg = self.decoder.decode(bytearray(f.raw))
+            except Exception as exc:
+                self.c["mav_decode_errors"] += 1
+                log.debug("decode: %s", exc)
+                return
+            self._on_fcu_message(msg, f, now)
+
+    def _all_links(self) -> list[str]:
+        out: list[str] = []
+        for ep in self.endpoints.values():
+            out.extend(ep.links())
+        return out
+
+    def _endpoint_of(self, link: str) -> Endpoint | None:
+        return self.endpoints.get(link.split("#", 1)[0])
+
+    def _forward(self, dest: str, f: Frame) -> None:
+        ep = self._endpoint_of(dest)
+        if ep is None:
+            return
+        data = f.raw
+        if ep is self.fcu:
+            if self.signer is not None:
+                unsigned = as_v2_unsigned(f)
+                if unsigned is None:
+                    self.c["forward_unsignable"] += 1
+                    return
+                data = self.signer.sign(unsigned)
+            self.frames_to_fcu += 1
+        if ep.send(dest, data):
+            self.c[f"fwd_frames_{ep.name}"] += 1
+        else:
+            self.c[f"fwd_drops_{ep.name}"] += 1
+
+    # ---------------------------------------------------------- FCU messages
+    def _on_fcu_message(self, msg: Any, f: Frame, now: float) -> None:
+        mid = f.msgid
+        fv = self.fcu_view
+        if mid == 0:  # HEARTBEAT
+            if f.compid != self.b.target_component_id or msg.type == MAV_TYPE_GCS:
+                return
+            fv.last_heartbeat = now
+            was = fv.connected
+            fv.connected = True
+            fv.armed = bool(msg.base_mode & px4.MAV_MODE_FLAG_SAFETY_ARMED)
+            if msg.base_mode & px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                fv.mode = px4.custom_mode_to_name(msg.custom_mode)
+            fv.system_status = msg.system_status
+            if not was:
+                self.event("fcu_connected", f"sysid {f.sysid} compid {f.compid} autopilot {msg.autopilot}")
+                self._resync("connected")
+            self._publish_state()
+        elif mid == 31:  # ATTITUDE_QUATERNION
+            self._check_boot(msg.time_boot_ms)
+            try:
+                q, w = convert.attitude_from_mavlink((msg.q1, msg.q2, msg.q3, msg.q4),
+                                                     (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+            except convert.NonFiniteError:
+                self.c["fcu_attitude_invalid"] += 1
+                return
+            self._publish("fcu_attitude", FcuAttitude, t_us=msg.time_boot_ms * 1000, q_enu_flu_wxyz=q,
+                          body_rate_flu_radps=w)
+        elif mid == 32:  # LOCAL_POSITION_NED
+            self._check_boot(msg.time_boot_ms)
+            try:
+                p, v = convert.local_position_from_mavlink((msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+            except convert.NonFiniteError:
+                self.c["fcu_position_invalid"] += 1
+                return
+            self._publish("fcu_local_position", FcuLocalPosition, t_us=msg.time_boot_ms * 1000, pos_enu_m=p, vel_enu_mps=v)
+        elif mid == 245:  # EXTENDED_SYS_STATE
+            try:
+                ls = LandedState(msg.landed_state)
+            except ValueError:
+                ls = LandedState.UNDEFINED
+            if ls != fv.landed_state:
+                fv.landed_state = ls
+                self._publish_state()
+        elif mid == 1:  # SYS_STATUS
+            if msg.voltage_battery not in (0xFFFF,):
+                fv.battery_voltage_v = msg.voltage_battery / 1000.0
+            fv.battery_remaining_frac = msg.battery_remaining / 100.0 if msg.battery_remaining >= 0 else math.nan
+        elif mid == 147:  # BATTERY_STATUS
+            cells = [v for v in msg.voltages if v != 0xFFFF]
+            if cells:
+                fv.battery_voltage_v = sum(cells) / 1000.0
+            if msg.battery_remaining >= 0:
+                fv.battery_remaining_frac = msg.battery_remaining / 100.0
+        elif mid == 253:  # STATUSTEXT
+            self._on_statustext(msg)
+        elif mid == 77:  # COMMAND_ACK
+            tsys = getattr(msg, "target_system", 0)
+            tcomp = getattr(msg, "target_component", 0)
+            mine = tsys in (0, self.b.system_id) and tcomp in (0, self.b.component_id)
+            if not mine:
+                return
+            self._publish("fcu_command_ack", CommandAck, t_us=self.t_us(), command=msg.command, result=msg.result,
+                          result_name=result_name(msg.result))
+            self.runner.on_command_ack(msg.command, msg.result, now)
+        elif mid == 22:  # PARAM_VALUE
+            name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+            self.runner.on_param_value(name.rstrip("\x00"), msg.param_value, msg.param_type, now)
+        elif mid == 111:  # TIMESYNC
+            self._on_timesync(msg)
+        elif mid == 242:  # HOME_POSITION
+            fv.home_amsl_m = msg.altitude / 1000.0
+        elif mid == 33:  # GLOBAL_POSITION_INT
+            self._check_boot(msg.time_boot_ms)
+            fv.home_from_global = (msg.alt - msg.relative_alt) / 1000.0
+        elif mid == 148:  # AUTOPILOT_VERSION
+            if msg.capabilities & CAP_PARAM_ENCODE_C_CAST:
+                fv.bytewise_params = False
+            elif msg.capabilities & CAP_PARAM_ENCODE_BYTEWISE:
+                fv.bytewise_params = True
+
+    def _check_boot(self, time_boot_ms: int) -> None:
+        fv = self.fcu_view
+        if fv.last_boot_ms >= 0 and time_boot_ms + 1000 < fv.last_boot_ms:
+            self.event("fcu_reboot", f"time_boot_ms went back from {fv.last_boot_ms} to {time_boot_ms}")
+            fv.home_amsl_m = None
+            self._resync("reboot")
+        fv.last_boot_ms = time_boot_ms
+
+    def _publish_state(self) -> None:
+        fv = self.fcu_view
+        self._publish("fcu_state", FcuState, t_us=self.t_us(), connected=fv.connected, armed=fv.armed, mode=fv.mode,
+                      landed_state=fv.landed_state, system_status=fv.system_status,
+                      battery_voltage_v=fv.battery_voltage_v if math.isfinite(fv.battery_voltage_v) else math.nan,
+                      battery_remaining_frac=fv.battery_remaining_frac)
+
+    def _on_statustext(self, msg: Any) -> None:
+        text = msg.text.decode("utf-8", "replace") if isinstance(msg.text, bytes) else str(msg.text)
+        text = text.split("\x00", 1)[0]
+        sid = getattr(msg, "id", 0)
+        if sid:
+            parts = self._statustext_chunks.setdefault(sid, [])
+            parts.append(text)
+            if len(text) >= 50 and len(parts) < 20:
+                return  # more chunks follow
+            text = "".join(self._statustext_chunks.pop(sid))
+        severity = min(7, max(0, int(msg.severity)))
+        self._publish("fcu_statustext", StatusText, t_us=self.t_us(), severity=severity, text=text)
+
+    def _publish_status(self) -> None:
+        if not self.fcu_view.connected:
+            self._publish_state()  # while there is no FCU, say so at the status rate (MAVROS-like)
+        counters = self.counters()
+        self._publish("bridge_status", BridgeStatus, t_us=self.t_us(), fcu_connected=self.fcu_view.connected,
+                      counter_names=tuple(counters), counter_values=tuple(counters.values()))
+
+    def counters(self) -> dict[str, int]:
+        out: dict[str, int] = {k: int(v) for k, v in self.c.items()}
+        for name, ep in self.endpoints.items():
+            for k, v in ep.counters.items():
+                out[f"{name}_{k}"] = int(v)
+        agg = collections.Counter()
+        for fr in self.framers.values():
+            agg["mav_frames"] += fr.frames
+            agg["mav_junk_bytes"] += fr.junk_bytes
+            agg["mav_bad_crc"] += fr.bad_crc
+            agg["mav_bad_header"] += fr.bad_header
+            agg["mav_truncated"] += fr.truncated
+            agg["mav_unknown_msgid"] += fr.unknown
+        out.update(agg)
+        out["route_unroutable"] = self.router.unroutable
+        out["route_loops"] = self.router.loops
+        for k, v in self.runner.counters.items():
+            out[k] = v
+        if self.verifier is not None:
+            v = self.verifier
+            out["signing_rejected_unsigned"] = v.rejected_unsigned
+            out["signing_rejected_signature"] = v.rejected_signature
+            out["signing_rejected_timestamp"] = v.rejected_timestamp
+            out["signing_accepted"] = v.accepted
+        zen_err = 0
+        if self.inbox is not None:
+            out["zenoh_rx"] = self.inbox.received
+            out["zenoh_overflow"] = self.inbox.overflowed
+            for name, n in self.inbox.decode_errors.items():
+                out[f"zenoh_decode_errors_{name}"] = n
+                zen_err += n
+        for name, svc in self.services.items():
+            out[f"service_bad_requests_{name}"] = svc.bad_requests
+            out[f"service_served_{name}"] = svc.served
+            zen_err += svc.bad_requests
+        out["zenoh_decode_errors"] = zen_err
+        out["frames_to_fcu"] = self.frames_to_fcu
+        out["timesync_accepted"] = self.timesync.accepted
+        out["timesync_rejected"] = self.timesync.rejected
+        return out
+
+    # ============================================================ MAVLink out
+    def _pack(self, msg: Any) -> bytes:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
+
+    def _send_fcu(self, msg: Any) -> bool:
+        buf = self._pack(msg)
+        if self.signer is not None:
+            buf = self.signer.sign(buf)
+        ok = False
+        for link in self.fcu.links():
+            ok = self.fcu.send(link, buf) or ok
+        self.frames_to_fcu += 1
+        self.c["tx_frames_fcu"] += 1
+        if not ok:
+            self.c["tx_drops_fcu"] += 1
+        return ok
+
+    def _send_heartbeat(self) -> None:
+        msg = mavlink2.MAVLink_heartbeat_message(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0,
+                                                  MAV_STATE_ACTIVE, 3)
+        buf = self._pack(msg)
+        signed = self.signer.sign(buf) if self.signer is not None else buf
+        for name, ep in self.endpoints.items():
+            data = signed if ep is self.fcu else buf
+            for link in ep.links():
+                ep.send(link, data)
+        self.frames_to_fcu += 1
+
+    def _boot_ms(self) -> int:
+        return int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
+
+    def _send_command(self, command: int, params: tuple, confirmation: int) -> None:
+        p = [float(x) for x in params]
+        self._send_fcu(mavlink2.MAVLink_command_long_message(self.b.target_system_id, self.b.target_component_id,
+                                                             command, confirmation, *p))
+
+    def _send_param_set(self, name: str, value: float, ptype: int) -> None:
+        self._send_fcu(mavlink2.MAVLink_param_set_message(self.b.target_system_id, self.b.target_component_id,
+                                                          name.encode("ascii"), value, ptype))
+
+    def _send_param_read(self, name: str) -> None:
+        self._send_fcu(mavlink2.MAVLink_param_request_read_message(self.b.target_system_id,
+                                                                   self.b.target_component_id,
+                                                                   name.encode("ascii"), -1))
+
+    def _send_timesync_request(self, now: float) -> None:
+        ts1 = time.monotonic_ns()
+        self._ts_sent.append(ts1)
+        self._send_fcu(mavlink2.MAVLink_timesync_message(0, ts1))
+
+    def _on_timesync(self, msg: Any) -> None:
+        now_ns = time.monotonic_ns()
+        if msg.tc1 == 0:  # the FCU asks: answer with our clock
+            self._send_fcu(mavlink2.MAVLink_timesync_message(now_ns, msg.ts1))
+            self.c["timesync_answered"] += 1
+            return
+        if msg.ts1 not in self._ts_sent:
+            return  # an answer to someone else's request (forwarded GCS)
+        self._ts_sent.remove(msg.ts1)
+        if self.timesync.on_reply(now_ns, msg.ts1, msg.tc1) and self.timesync.offset_ns is not None:
+            self._publish("fcu_timesync", TimesyncEstimate, t_us=self.t_us(), offset_ns=int(self.timesync.offset_ns),
+                          rtt_us=float(self.timesync.rtt_ns or 0.0) / 1000.0,
+                          samples_accepted=self.timesync.accepted, samples_rejected=self.timesync.rejected)
+
+    # ---------------------------------------------------------- resync
+    def _resync(self, why: str) -> None:
+        if self._resync_running:
+            self._resync_again = True
+            return
+        self._resync_running = True
+        self.c["resyncs"] += 1
+
+        def op():
+            results = []
+            for msgid, rate in self.stream_ids.items():
+                interval = 1e6 / rate if rate > 0 else -1.0
+                r = yield SendCommand(MAV_CMD_SET_MESSAGE_INTERVAL, (float(msgid), interval, NAN, NAN, NAN, NAN, 0.0))
+                results.append(r.ok)
+            for msgid in (mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink2.MAVLINK_MSG_ID_HOME_POSITION):
+                r = yield SendCommand(MAV_CMD_REQUEST_MESSAGE, (float(msgid), NAN, NAN, NAN, NAN, NAN, 0.0))
+                results.append(r.ok)
+            return StepResult(ServiceResult.OK if all(results) else ServiceResult.DENIED,
+                              f"{sum(results)}/{len(results)} stream requests accepted")
+
+        def done(result: StepResult) -> None:
+            log.info("resync (%s): %s", why, result.reason)
+            self.c["resync_requests_failed"] += 0 if result.ok else 1
+            self._resync_running = False
+            if self._resync_again:
+                self._resync_again = False
+                self._resync("again")
+
+        self.runner.start(op(), done, time.monotonic())
+
+    # ============================================================ Zenoh in
+    def _on_zenoh(self, now: float) -> None:
+        self.wakeup.clear()  # before draining: nothing that lands during the drain is missed
+        pending_sp = None  # of several queued setpoints only the newest valid one is sent...
+        for name, msg in self.inbox.drain():
+            if name == "setpoint_attitude":
+                fields = self._check_setpoint(msg, now)
+                if fields is not None:
+                    if pending_sp is not None:
+                        self.c["setpoint_superseded"] += 1
+                    pending_sp = fields
+                continue
+            if pending_sp is not None:  # ...but always before anything that arrived after it
+                self._send_setpoint(pending_sp, now)
+                pending_sp = None
+            if name == "mocap":
+                self._on_mocap(msg, now)
+            elif name == "clock":
+                self._clock = msg
+                self._clock_at = now
+                if self.lockstep:
+                    self._ticks.append(msg.t_us)
+            elif name == "lockstep_ack":
+                if msg.node != "bridge":
+                    self._acked_by[msg.node] = max(self._acked_by.get(msg.node, -1), msg.t_us)
+                self._lockstep_acks()
+        if pending_sp is not None:
+            self._send_setpoint(pending_sp, now)
+        t_us = self.t_us()
+        for svc in self.services.values():
+            svc.serve_pending(t_us)
+        if self.lockstep:
+            self._lockstep_acks()
+
+    def _lockstep_acks(self) -> None:
+        while self._ticks:
+            t_k = self._ticks[0]
+            if any(self._acked_by.get(n, -1) < t_k for n in self.lockstep_wait_for):
+                return
+            self._ticks.popleft()
+            self._publish("lockstep_ack", LockstepAck, t_us=t_k, node="bridge", mavlink_sent=self.frames_to_fcu)
+
+    def _check_setpoint(self, sp: AttitudeSetpoint, now: float):
+        if sp.t_us < self._last_sp_t_us:
+            self.c["setpoint_stale"] += 1
+            return None
+        run_now = self._run_now_us(now)
+        if run_now is not None and run_now - sp.t_us > self.b.setpoint_timeout_s * 1e6:
+            self.c["setpoint_stale"] += 1
+            return None
+        try:
+            f = convert.attitude_target_from_setpoint(sp, self.cfg.vehicle.thrust_n_to_normalized)
+        except convert.NonFiniteError:
+            self.c["setpoint_nonfinite"] += 1
+            return None
+        self._last_sp_t_us = sp.t_us
+        return f
+
+    def _send_setpoint(self, f: convert.AttitudeTargetFields, now: float) -> None:
+        r = f.body_rates_frd
+        self._send_fcu(mavlink2.MAVLink_set_attitude_target_message(
+            self._boot_ms(), self.b.target_system_id, self.b.target_component_id, f.type_mask,
+            list(f.q_ned_frd_wxyz), r[0], r[1], r[2], f.thrust))
+        self.c["setpoint_forwarded"] += 1
+        if self.watchdog.on_setpoint(now * self.speed) == "resumed":
+            self.event("setpoint_resumed", "setpoints flow again")
+
+    def _on_mocap(self, m: MocapSample, now: float) -> None:
+        b = self.b
+        if not m.valid:
+            self.c["mocap_invalid"] += 1
+            return
+        if m.t_us <= self._last_mocap_t_us:
+            self.c["mocap_stale"] += 1
+            return
+        run_now = self._run_now_us(now)
+        if run_now is not None and run_now - m.t_us > b.vision_max_age_s * 1e6:
+            self.c["mocap_stale"] += 1
+            return
+        try:
+            v = convert.vision_from_mocap(m, b.vision_position_std_m, b.vision_angle_std_rad, b.vision_velocity_std_mps)
+        except convert.NonFiniteError:
+            self.c["mocap_nonfinite"] += 1
+            return
+        self._last_mocap_t_us = m.t_us
+        due = self._vision_next_due_us
+        if due is not None and m.t_us < due:
+            self.c["mocap_decimated"] += 1
+            return
+        period = self._vision_period_us
+        if due is None or m.t_us - due > period:
+            self._vision_next_due_us = int(m.t_us + period)
+        else:
+            self._vision_next_due_us = int(due + period)
+        if b.vision_message == "odometry":
+            vf = v.vel_frd
+            msg = mavlink2.MAVLink_odometry_message(
+                m.t_us, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, *v.pos_ned,
+                list(v.q_ned_frd_wxyz), vf[0], vf[1], vf[2], NAN, NAN, NAN, list(v.pose_covariance),
+                list(v.velocity_covariance), self._vision_reset_counter, mavlink2.MAV_ESTIMATOR_TYPE_MOCAP, 100)
+        else:
+            msg = mavlink2.MAVLink_vision_position_estimate_message(
+                m.t_us, *v.pos_ned, *v.rpy_rad, list(v.pose_covariance), self._vision_reset_counter)
+        self._send_fcu(msg)
+        self.c["mocap_forwarded"] += 1
+
+    # ============================================================ services
+    def _reply(self, pending: Any, r: StepResult) -> None:
+        pending.reply(ServiceReply(t_us=self.t_us(), seq=self.seq["reply"], result=r.result, reason=r.reason,
+                                   mav_result=r.mav_result, value=r.value))
+        self.seq["reply"] += 1
+        self.c[f"service_{r.result.value}"] += 1
+
+    def _start(self, pending: Any, op: Any, need_link: bool = True) -> None:
+        if need_link and not self.fcu_view.connected:
+            op.close()
+            self._reply(pending, StepResult(ServiceResult.DENIED, "FCU not connected (no HEARTBEAT)"))
+            return
+        self.runner.start(op, lambda r: self._reply(pending, r), time.monotonic())
+
+    @staticmethod
+    def _one(step: Any):
+        r = yield step
+        return r
+
+    def _set_mode_op(self, mode: str):
+        main, sub = px4.mode_to_custom(mode)
+        return self._one(SendCommand(MAV_CMD_DO_SET_MODE, (float(px4.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main),
+                                                           float(sub), NAN, NAN, NAN, NAN)))
+
+    def _offboard_denial(self) -> str | None:
+        now = time.monotonic() * self.speed
+        rate = self.watchdog.rate_hz(now)
+        if not self.watchdog.is_streaming(now, self.b.offboard_min_rate_hz):
+            return (f"setpoints are not streaming (last second: {rate:.1f} Hz; PX4 needs > "
+                    f"{self.b.offboard_min_rate_hz:g} Hz before switching to OFFBOARD)")
+        return None
+
+    def _svc_arm(self, req: ArmRequest, pending: Any) -> None:
+        self._start(pending, self._one(SendCommand(MAV_CMD_COMPONENT_ARM_DISARM,
+                                                   (1.0 if req.arm else 0.0, NAN, NAN, NAN, NAN, NAN, NAN))))
+
+    def _svc_mode(self, req: SetModeRequest, pending: Any) -> None:
+        try:
+            mode = px4.canonical_mode(req.mode)
+        except ValueError as exc:
+            self._reply(pending, StepResult(ServiceResult.ERROR, str(exc)))
+            return
+        if mode == "OFFBOARD":
+            denial = self._offboard_denial()
+            if denial:
+                self._reply(pending, StepResult(ServiceResult.DENIED, denial))
+                return
+        self._start(pending, self._set_mode_op(mode))
+
+    def _svc_offboard(self, req: OffboardRequest, pending: Any) -> None:
+        if req.engage:
+            denial = self._offboard_denial()
+            if denial:
+                self._reply(pending, StepResult(ServiceResult.DENIED, denial))
+                return
+            self._start(pending, self._set_mode_op("OFFBOARD"))
+        else:
+            self._start(pending, self._set_mode_op("AUTO.LOITER"))
+
+    def _svc_takeoff(self, req: TakeoffRequest, pending: Any) -> None:
+        alt = req.altitude_m
+        if not math.isfinite(alt) or not 0.0 < alt <= 500.0:
+            self._reply(pending, StepResult(ServiceResult.ERROR, f"altitude_m {alt!r} must be in (0, 500] m above home"))
+            return
+        fv = self.fcu_view
+        home = fv.home_amsl_m if fv.home_amsl_m is not None else fv.home_from_global
+
+        def op():
+            # PX4: NAV_TAKEOFF param7 is AMSL; MIS_TAKEOFF_ALT (above home) is used when param7 is NaN.
+            r = yield SetParam("MIS_TAKEOFF_ALT", alt)
+            if not r.ok and home is None:
+                return StepResult(r.result, f"setting MIS_TAKEOFF_ALT failed: {r.reason}", r.mav_result)
+            p7 = home + alt if (home is not None and not r.ok) else NAN
+            r = yield SendCommand(MAV_CMD_NAV_TAKEOFF, (NAN, NAN, NAN, NAN, NAN, NAN, p7))
+            return r
+
+        self._start(pending, op())
+
+    def _svc_land(self, req: EmptyRequest, pending: Any) -> None:
+        self._start(pending, self._one(SendCommand(MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, NAN, NAN, NAN, NAN))))
+
+    def _svc_hold(self, req: EmptyRequest, pending: Any) -> None:
+        self._start(pending, self._set_mode_op("AUTO.LOITER"))
+
+    def _svc_param(self, req: ParamRequest, pending: Any) -> None:
+        if req.value is None:
+            self._start(pending, self._one(GetParam(req.name)))
+        elif not math.isfinite(req.value):
+            self._reply(pending, StepResult(ServiceResult.ERROR, f"parameter value {req.value!r} is not finite"))
+        else:
+            self._start(pending, self._one(SetParam(req.name, req.value, req.is_int)))
