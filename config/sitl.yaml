@@ -20,7 +20,7 @@ vehicle:
     linear_n_per_mps: [0.25, 0.25, 0.35]
     quadratic_n_per_mps2: [0.10, 0.10, 0.15]
   gear:                       # four legs (JSBSim contacts); the hanging arms clear the floor
-    leg_height_m: 0.50
+    leg_height_m: 0.30
     leg_spread_m: 0.20
     spring_n_per_m: 3000.0
     damping_n_s_per_m: 100.0
@@ -61,7 +61,7 @@ payload:                      # the rod of Experiment 3
 
 controller:
   kind: dnn-rise              # dnn-rise | rise (DNN off) | pd (paper's baseline)
-  preset: default             # default: largest stable Gamma; paper: Gamma_i = 2e6 I
+  preset: default             # default: Gamma_i = 3e3 I (largest stable in bench/gamma_sweep.py, with margin); paper: 2e6 I
   rise: {ks: [10.0, 10.0, 14.5], k1: 0.69, k2: 0.5, b1: [4.0, 4.0, 4.0]}
   dnn:
     input_size: 3             # N0
@@ -70,12 +70,16 @@ controller:
     activation: sigmoid
     gamma: null               # per layer; null takes the preset
     weight_bound_sq: 25.0     # bound on ||V_i||_F^2
-    init_std: 0.5
+    init_std: 0.5             # hidden layers N(0, std^2); the output layer starts at zero
     init_seed: 0
+    projection_epsilon: 0.1   # smooth projection acts from ||V_i||_F^2 = bound/(1+eps)
   pd: {kp: [8.0, 8.0, 10.0], kd: [10.0, 10.0, 13.0]}
   limits: {max_tilt_deg: 35.0, min_thrust_n: 2.0, max_thrust_n: 85.0}
   mocap_stale_ms: 100.0
   joints_stale_ms: 200.0
+  max_integration_dt_s: 0.05  # longest interval one RISE/weight integration step covers
+  anti_windup: true           # freeze the RISE integral axis that pushes into a force limit
+  r_oc_model: system_com      # system_com (arms' CoM x m_arms/m_t, exact) | arms_com (paper's wording)
 
 scenario:                     # every disturbance of the run, seeded
   seed: 0
@@ -162,3 +166,18 @@ sources:
   mocap: sitl
   joints: sitl
   clock: sim
+
+mission:                      # timings on the run's clock (s)
+  takeoff_altitude_m: 0.65
+  settle_s: 2.0
+  setpoint_stream_s: 1.0      # setpoints stream this long before the switch to offboard (PX4 rule)
+  approach_s: 3.0
+  tracking_duration_s: 60.0   # the paper's reference runs this long (figure-eight period: 40 s)
+  tracking_window_s: [10.0, 50.0]   # metrics window, s after the reference started
+  reference_origin_enu_m: [0.0, 0.0, 0.0]
+  grasp_joint_pos_rad: [0.0, 0.0, 0.0]
+  grasp_approach_s: 3.0
+  grasp_close_s: 1.0
+  carry_s: 12.0
+  release_clearance_m: 0.01
+  retreat_up_m: 0.3

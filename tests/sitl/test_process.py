@@ -10,6 +10,7 @@ import time
 
 from bridge.msgs import ArmJointCommand, JointCommand, JointState, Keys, MocapSample, WorldStatus
 from tests.ports import free_tcp_port
+from uam.config import UamConfig
 from uam.config.links import ZenohConfig
 from uam.transport import Mailbox, TypedPublisher, open_session
 
@@ -41,7 +42,8 @@ def test_uam_sitl_process_publishes_and_obeys_joint_commands():
                 assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
             assert len(got_mocap) >= 20 and len(got_joints) >= 20
             assert all(m.valid for m in got_mocap)
-            assert 0.4 < got_mocap[-1].pos_enu_m[2] < 0.6  # on its legs
+            legs = UamConfig().vehicle.gear.leg_height_m
+            assert legs - 0.05 < got_mocap[-1].pos_enu_m[2] < legs + 0.05  # on its legs
             assert got_joints[-1].right.joint_pos_rad[0] == 0.0
             target = 0.6
             cmd = JointCommand(t_us=0, seq=0, right=ArmJointCommand((target, 0.0, 0.0), 2.0), left=ArmJointCommand((0.0, 0.0, 0.0)))

@@ -8,11 +8,13 @@ from pydantic import Field, model_validator
 
 from uam.config.base import NonNegativeVec3, PositiveFloat, PositiveVec3, Section
 
-# Γ presets. "paper" is what the paper flew (Γ_i = 2e6 I); "default" is the
-# largest Γ found stable in simulation (see ../shared/notes/paper-dnn-rise.md:
-# Γ <= 1e4 behaved for every seed tried there; the controller issue's own sweep
-# fixes the final number and documents it in docs/controller.md).
-GAMMA_PRESETS: dict[str, float] = {"paper": 2.0e6, "default": 1.0e4}
+# Γ presets. "paper" is what the paper flew (Γ_i = 2e6 I). "default" is the
+# largest Γ stable in every case of bench/gamma_sweep.py with one grid step of
+# margin: Γ <= 1e4 stayed within 2x RISE-alone's max error for every seed,
+# trajectory, control rate (100/200/500 Hz) and weight init (std 0.1/0.5/1.0);
+# 3e4 did not (init 1.0: bursts of 50-110x). The default is the step below 1e4.
+# Table and criterion: docs/controller.md.
+GAMMA_PRESETS: dict[str, float] = {"paper": 2.0e6, "default": 3.0e3}
 
 
 class RiseGains(Section):
@@ -38,7 +40,7 @@ class DnnConfig(Section):
     projection_epsilon: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
 
     @model_validator(mode="after")
-    def _gamma_per_layer(self) -> "DnnConfig":
+    def _gamma_per_layer(self) -> DnnConfig:
         if self.gamma is not None and len(self.gamma) != len(self.hidden_sizes) + 1:
             raise ValueError(
                 f"gamma needs one value per layer (k + 1 = {len(self.hidden_sizes) + 1}), got {len(self.gamma)}"
@@ -57,7 +59,7 @@ class ControlLimits(Section):
     max_thrust_n: Annotated[float, Field(gt=0.0, le=500.0)] = 85.0
 
     @model_validator(mode="after")
-    def _ordered(self) -> "ControlLimits":
+    def _ordered(self) -> ControlLimits:
         if self.min_thrust_n >= self.max_thrust_n:
             raise ValueError(f"min_thrust_n ({self.min_thrust_n}) must be below max_thrust_n ({self.max_thrust_n})")
         return self

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from uam.config.base import Section
-from uam.config.controller import ControllerConfig
 from uam.config.bridge import BridgeConfig
+from uam.config.controller import ControllerConfig
 from uam.config.links import SourcesConfig, ZenohConfig
-from uam.config.sitl import SitlConfig
+from uam.config.mission import MissionConfig
 from uam.config.scenario import ScenarioConfig
+from uam.config.sitl import SitlConfig
 from uam.config.vehicle import ArmsConfig, PayloadConfig, VehicleConfig
 
 
@@ -21,3 +22,4 @@ class UamConfig(Section):
     bridge: BridgeConfig = BridgeConfig()
     zenoh: ZenohConfig = ZenohConfig()
     sources: SourcesConfig = SourcesConfig()
+    mission: MissionConfig = MissionConfig()

@@ -6,7 +6,14 @@ from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from uam.config.base import NonNegativeFloat, NonNegativeVec3, PositiveFloat, PositiveVec3, Section, Vec3
+from uam.config.base import (
+    NonNegativeFloat,
+    NonNegativeVec3,
+    PositiveFloat,
+    PositiveVec3,
+    Section,
+    Vec3,
+)
 
 
 class RotorConfig(Section):
@@ -29,9 +36,16 @@ class DragConfig(Section):
 
 
 class GearConfig(Section):
-    """Four landing legs (JSBSim contact points): tall enough that the hanging arms clear the floor."""
+    """Four landing legs (JSBSim contact points).
 
-    leg_height_m: Annotated[float, Field(gt=0.02, le=2.0)] = 0.50  # body reference point to foot
+    0.30 m: the paper flies its references at 0.55-0.75 m, so taller legs would
+    leave no clearance (with 0.50 m legs the PD baseline touched the floor on the
+    figure-eight). Hanging arms (0.45 m at q = 0) would reach below the feet on
+    the ground; the world does not model arm-floor contact, and a real vehicle
+    folds its arms before landing.
+    """
+
+    leg_height_m: Annotated[float, Field(gt=0.02, le=2.0)] = 0.30  # body reference point to foot
     leg_spread_m: Annotated[float, Field(gt=0.02, le=2.0)] = 0.20  # foot offset from the centre along x and y
     spring_n_per_m: Annotated[float, Field(gt=0.0, le=1.0e6)] = 3000.0  # per leg
     damping_n_s_per_m: Annotated[float, Field(ge=0.0, le=1.0e5)] = 100.0  # per leg
