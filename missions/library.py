@@ -13,7 +13,7 @@ a RunStatus and a reason when it cannot finish. In lockstep pacing the mission
 acknowledges every clock tick it has fully reacted to (docs/lockstep.md), so
 the sitl never runs ahead of a decision.
 
-Subscribes: clock, fcu_state, fcu_statustext, mocap, controller_status.
+Subscribes: clock, fcu_state, fcu_statustext, mocap, controller_status, world_status (SITL only).
 Publishes: reference, joints_cmd, gripper_cmd, lockstep_ack.
 Calls: fcu_cmd_arm, fcu_cmd_mode, fcu_cmd_takeoff, fcu_cmd_land, fcu_cmd_hold,
 fcu_cmd_offboard, controller_engage.
@@ -50,6 +50,7 @@ from bridge.msgs import (
     SetModeRequest,
     StatusText,
     TakeoffRequest,
+    WorldStatus,
 )
 from missions.results import RunStatus
 from uam.transport import Mailbox, TypedPublisher, call_service
@@ -75,7 +76,17 @@ class Telemetry:
     fcu: FcuState | None = None
     mocap: MocapSample | None = None
     controller: ControllerStatus | None = None
+    world: WorldStatus | None = None  # SITL only: ground truth and payload outcome
     statustexts: list[StatusText] = field(default_factory=list)
+
+
+@dataclass
+class History:
+    """Every sample the mission received while recording (for metrics and plots)."""
+
+    mocap: list[MocapSample] = field(default_factory=list)
+    controller: list[ControllerStatus] = field(default_factory=list)
+    world: list[WorldStatus] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -88,6 +99,7 @@ class Timeouts:
     land_s: float = 30.0
     service_wall_s: float = 3.0
     clock_wall_s: float = 10.0  # no Clock for this long (wall) = the chain is stuck
+    startup_wall_s: float = 50.0  # extra wall time for the first tick (other processes starting)
 
 
 class Vehicle:
@@ -107,18 +119,24 @@ class Vehicle:
         self.telemetry = Telemetry()
         self._session = session
         self._on_tick = on_tick
+        self._listeners: list[Callable[[Vehicle], None]] = []
+        self.airborne_expected = False  # set between take-off and landing: touching the ground then is a crash
         self._wake = threading.Event()
         self._clock = Mailbox(session, keys.clock, Clock, capacity=1024, wakeup=self._wake)
         self._fcu = Mailbox(session, keys.fcu_state, FcuState, capacity=16, wakeup=self._wake)
         self._text = Mailbox(session, keys.fcu_statustext, StatusText, capacity=64, wakeup=self._wake)
         self._mocap = Mailbox(session, keys.mocap, MocapSample, capacity=1024, wakeup=self._wake)
         self._ctrl = Mailbox(session, keys.controller_status, ControllerStatus, capacity=1024, wakeup=self._wake)
-        self._mailboxes = (self._clock, self._fcu, self._text, self._mocap, self._ctrl)
+        self._world = Mailbox(session, keys.world_status, WorldStatus, capacity=1024, wakeup=self._wake)
+        self._mailboxes = (self._clock, self._fcu, self._text, self._mocap, self._ctrl, self._world)
+        self.history = History()
+        self.recording = False
         self._ref_pub = TypedPublisher(session, keys.reference, ReferenceTrajectory)
         self._joints_pub = TypedPublisher(session, keys.joints_cmd, JointCommand)
         self._gripper_pub = TypedPublisher(session, keys.gripper_cmd, GripperCommand)
         self._ack_pub = TypedPublisher(session, keys.lockstep_ack, LockstepAck)
         self._pending_ticks: list[Clock] = []
+        self._started = False
         self._unacked_t_us: int | None = None
         self.t_us = 0
         self._seq = 0
@@ -136,19 +154,31 @@ class Vehicle:
             self._ack_pub.put(LockstepAck(t_us=self._unacked_t_us, seq=self._next_seq(), node="mission"))
         self._unacked_t_us = None
         deadline = time.monotonic() + self.timeouts.clock_wall_s
-        while not self._pending_ticks:
-            self._pending_ticks.extend(self._clock.drain())
+        while True:
+            for tick in self._clock.drain():
+                if tick.t_us > self.t_us or not self._started:
+                    self._pending_ticks.append(tick)
+                elif self.lockstep:  # a re-sent tick we already handled: ack it again
+                    self._ack_pub.put(LockstepAck(t_us=tick.t_us, seq=self._next_seq(), node="mission"))
             if self._pending_ticks:
                 break
+            if self.lockstep and not self._started:
+                # Hello: the sitl does not start its clock before every participant is up.
+                self._ack_pub.put(LockstepAck(t_us=0, seq=self._next_seq(), node="mission"))
             remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            if remaining <= 0 and self._started:
                 raise MissionAborted(RunStatus.TIMEOUT, f"no clock tick for {self.timeouts.clock_wall_s:.0f} s (wall)")
-            self._wake.wait(min(remaining, 0.1))
+            if remaining <= -self.timeouts.startup_wall_s:
+                raise MissionAborted(RunStatus.TIMEOUT, "the stack's clock never started")
+            self._wake.wait(0.1 if remaining <= 0 else min(remaining, 0.1))
             self._wake.clear()
+        self._started = True
         tick = self._pending_ticks.pop(0)
         self.t_us = tick.t_us
         self._unacked_t_us = tick.t_us
         self._update_telemetry()
+        for listener in self._listeners:
+            listener(self)
         if self._on_tick is not None:
             self._on_tick(self)
         return tick
@@ -164,13 +194,26 @@ class Vehicle:
         ctrl = self._ctrl.drain()
         if ctrl:
             self.telemetry.controller = ctrl[-1]
+        world = self._world.drain()
+        if world:
+            self.telemetry.world = world[-1]
+        if self.recording:
+            self.history.mocap.extend(mocap)
+            self.history.controller.extend(ctrl)
+            self.history.world.extend(world)
         self._check_failsafe()
+        self._check_crash()
+
+    def _check_crash(self) -> None:
+        w = self.telemetry.world
+        if self.airborne_expected and w is not None and w.on_ground:
+            raise MissionAborted(RunStatus.CRASHED, f"the vehicle touched the ground at z = {w.pos_enu_m[2]:.2f} m in flight")
 
     def _check_failsafe(self) -> None:
         # A *switch* into a failsafe mode that no mission step asked for means the
         # autopilot took over (sitting in hold on the ground before take-off is not one).
         fcu = self.telemetry.fcu
-        if fcu is None:
+        if fcu is None or not fcu.connected or not fcu.mode:
             return
         previous, self._last_mode = self._last_mode, fcu.mode
         if previous is None or previous == fcu.mode:
@@ -189,6 +232,14 @@ class Vehicle:
             if self.now_s - start > timeout_s:
                 raise MissionAborted(RunStatus.ABORTED, f"{what}: not done within {timeout_s:.1f} s")
 
+    def add_tick_listener(self, listener: Callable[["Vehicle"], None]) -> None:
+        """Run ``listener(vehicle)`` after every tick for the rest of the run (loggers)."""
+        self._listeners.append(listener)
+
+    def set_tick_hook(self, hook: Callable[["Vehicle"], None] | None) -> None:
+        """Run ``hook(vehicle)`` after every tick (e.g. streaming arm commands), None to stop."""
+        self._on_tick = hook
+
     def hold_for(self, duration_s: float) -> None:
         end = self.now_s + duration_s
         while self.now_s < end:
@@ -200,8 +251,17 @@ class Vehicle:
         self.wait_until(lambda: bool(self.telemetry.fcu and self.telemetry.fcu.connected), self.timeouts.connect_s,
                         "FCU connection")
 
-    def arm(self) -> None:
-        self._service("fcu_cmd_arm", ArmRequest(t_us=self.t_us, seq=self._next_seq(), arm=True), "arm")
+    def arm(self, retry_every_s: float = 0.5) -> None:
+        """Arm, retrying while the pre-arm checks deny it (estimator still converging), up to timeouts.arm_s."""
+        start = self.now_s
+        while True:
+            req = ArmRequest(t_us=self.t_us, seq=self._next_seq(), arm=True)
+            reply = call_service(self._session, self.keys.fcu_cmd_arm, req, self.timeouts.service_wall_s)
+            if reply.result is ServiceResult.OK:
+                break
+            if reply.result is not ServiceResult.DENIED or self.now_s - start > self.timeouts.arm_s:
+                raise MissionAborted(RunStatus.ABORTED, f"arm: {reply.result.value}: {reply.reason}")
+            self.hold_for(retry_every_s)
         self.wait_until(lambda: bool(self.telemetry.fcu and self.telemetry.fcu.armed), self.timeouts.arm_s, "arming")
 
     def disarm(self) -> None:
@@ -216,6 +276,7 @@ class Vehicle:
             return m is not None and abs(m.pos_enu_m[2] - altitude_m) < tolerance_m
 
         self.wait_until(reached, self.timeouts.takeoff_s, f"takeoff to {altitude_m:.2f} m")
+        self.airborne_expected = True
 
     def set_mode(self, mode: str) -> None:
         self._expected_modes.add(mode)
@@ -225,6 +286,7 @@ class Vehicle:
         self._service("fcu_cmd_offboard", OffboardRequest(t_us=self.t_us, seq=self._next_seq(), engage=True), "offboard")
 
     def land(self) -> None:
+        self.airborne_expected = False
         self._expected_modes.add("AUTO.LAND")
         self._service("fcu_cmd_land", EmptyRequest(t_us=self.t_us, seq=self._next_seq()), "land")
 

@@ -98,3 +98,40 @@ class McapRecorder:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class ZenohTap:
+    """Every message under one key prefix, in arrival order, into an McapRecorder.
+
+    The callback runs on Zenoh's network thread (indirect=False) and only
+    appends; ``flush`` (called from the mission's loop) writes.
+    """
+
+    def __init__(self, session: Any, prefix: str, recorder: McapRecorder) -> None:
+        import collections
+        import threading
+
+        import zenoh
+
+        self.recorder = recorder
+        self._items: collections.deque[tuple[str, bytes]] = collections.deque()
+        self._lock = threading.Lock()
+
+        def on_sample(sample: Any) -> None:
+            item = (str(sample.key_expr), sample.payload.to_bytes())
+            with self._lock:
+                self._items.append(item)
+
+        self._sub = session.declare_subscriber(f"{prefix}/**", zenoh.handlers.Callback(on_sample, indirect=False))
+
+    def flush(self, *_: object) -> None:
+        with self._lock:
+            items = list(self._items)
+            self._items.clear()
+        for key, payload in items:
+            self.recorder.write(key, payload)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.flush()
+        self.recorder.close()

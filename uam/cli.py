@@ -19,6 +19,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "keys": ("uam.commands.keys_cmd", "list the Zenoh keys, their message types, producers and consumers"),
     "sitl": ("uam.commands.sitl_cmd", "the simulated world (JSBSim vehicle, arms, rod, sensors) on Zenoh"),
     "bridge": ("uam.commands.bridge_cmd", "MAVLink <-> Zenoh bridge: owns the FCU link, forwards GCS/API traffic"),
+    "controller": ("uam.commands.controller_cmd", "DNN-RISE / RISE / PD controller node on Zenoh"),
+    "mission": ("uam.commands.mission_cmd", "fly one mission (takeoff, figure8, spiral, grasp) against a running stack"),
+    "fly": ("uam.commands.fly_cmd", "start the whole stack as separate processes and fly one mission"),
+    "compare": ("uam.commands.compare_cmd", "fly DNN-RISE, the PD baseline and RISE alone; print the paper's table"),
 }
 
 

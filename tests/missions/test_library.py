@@ -74,7 +74,7 @@ class FakeStack:
                 self.wake.wait(0.01)
                 self.wake.clear()
                 continue
-            if self.lockstep and self.t_us > 0:
+            if self.lockstep:
                 self.acks += [a.t_us for a in self.ack_box.drain()]
                 if not self.acks or self.acks[-1] < self.t_us - 10_000:
                     self.wake.wait(0.01)
@@ -118,7 +118,8 @@ def test_arm_and_takeoff_in_lockstep_ack_every_tick(sessions):
         assert v.telemetry.mocap.pos_enu_m[2] > 0.48
         assert stack.armed is True
         # every tick the mission saw was acked, in order, with nothing skipped
-        acked = stack.acks
+        assert stack.acks[0] == 0  # the hello before the clock started
+        acked = [t for t in stack.acks if t > 0]
         assert acked == sorted(acked) and acked[-1] >= v.t_us - 20_000
         assert all(b - a == 10_000 for a, b in zip(acked, acked[1:]))
     finally:

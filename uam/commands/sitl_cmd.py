@@ -28,6 +28,8 @@ from uam.commands.common import add_config_arguments, config_from_args
 
 log = logging.getLogger("uam.sitl")
 LOCKSTEP_GUARD_S = 5.0
+LOCKSTEP_STARTUP_S = 60.0  # wall time for every lockstep participant to say hello
+CLOCK_RESEND_S = 0.2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -120,30 +122,64 @@ def run(args: argparse.Namespace) -> int:
             for msg in mb_grip.drain():
                 runner.handle_gripper_command(msg)
 
+        last_clock: list[Clock] = []
+
+        def publish_clock(msg: Clock) -> None:
+            last_clock[:] = [msg]
+            pub_clock.put(msg)
+
         def wait_acks(t_us: int) -> None:
             # Hold the clock at t_us until every listed node acked it; keep serving MAVLink meanwhile.
+            # The tick is re-published every CLOCK_RESEND_S of waiting: Zenoh does not deliver to late
+            # joiners, and a participant that missed it would otherwise never ack (participants ack
+            # duplicates again, so re-sending is harmless).
             assert runner is not None and mb_ack is not None
             deadline = time.monotonic() + LOCKSTEP_GUARD_S
+            resend_at = time.monotonic() + CLOCK_RESEND_S
             while not stop.is_set():
                 for ack in mb_ack.drain():
                     acks[ack.node] = max(acks.get(ack.node, -1), ack.t_us)
                 missing = [n for n in wait_nodes if acks.get(n, -1) < t_us]
                 if not missing:
                     return
-                if time.monotonic() > deadline:
+                now = time.monotonic()
+                if now > deadline:
                     failure.append(f"no lockstep ack for t_us={t_us} from {', '.join(missing)} within {LOCKSTEP_GUARD_S} s")
                     stop.set()
                     return
+                if now > resend_at and last_clock:
+                    pub_clock.put(last_clock[0])
+                    resend_at = now + CLOCK_RESEND_S
                 if autopilot is not None:
                     autopilot.service_links(t_us)
                 drain_commands()
                 wake.wait(0.001)
                 wake.clear()
 
+        def wait_for_participants() -> None:
+            # Lockstep start: every listed node says hello (an ack with t_us = 0) before tick one.
+            assert mb_ack is not None
+            deadline = time.monotonic() + LOCKSTEP_STARTUP_S
+            while not stop.is_set():
+                for ack in mb_ack.drain():
+                    acks[ack.node] = max(acks.get(ack.node, -1), ack.t_us)
+                missing = [n for n in wait_nodes if n not in acks]
+                if not missing:
+                    log.info("lockstep: %s ready", ", ".join(wait_nodes))
+                    return
+                if time.monotonic() > deadline:
+                    failure.append(f"lockstep: {', '.join(missing)} did not start within {LOCKSTEP_STARTUP_S:.0f} s")
+                    stop.set()
+                    return
+                if autopilot is not None:
+                    autopilot.service_links(0)
+                wake.wait(0.01)
+                wake.clear()
+
         sinks = SitlSinks(
             mocap=pub_mocap.put,
             joint_state=pub_joints.put,
-            clock=pub_clock.put,
+            clock=publish_clock,
             world_status=pub_status.put,
             mocap_tick=wait_acks if (wait_nodes and pacing == Pacing.LOCKSTEP) else None,
         )
@@ -155,6 +191,8 @@ def run(args: argparse.Namespace) -> int:
         log.info("sitl %s: pacing %s x%.2f, physics %.0f Hz, keys %s/...", keys.vehicle, pacing.value, args.speed,
                  cfg.sitl.physics_rate_hz, keys.prefix)
         try:
+            if wait_nodes and pacing == Pacing.LOCKSTEP:
+                wait_for_participants()
             pacer.restart(0)
             wall0 = time.monotonic()
             while not stop.is_set():

@@ -1,0 +1,210 @@
+"""The controller process: the thin Zenoh wrapper around controller.position_controller.
+
+Subscribes: mocap, joints_state, fcu_attitude, reference, clock.
+Publishes: setpoint_attitude (one per accepted mocap sample, stamped with that
+sample's t_us), controller_status (one per mocap sample), lockstep_ack (in
+lockstep pacing, one per clock tick after every mocap sample up to it was handled).
+Serves: controller_engage.
+
+All control logic lives in the pure library (controller/*.py); this file only
+moves data: Zenoh callbacks copy into mailboxes, and one loop on this thread
+drains them in arrival order (one queue for all keys), so the sequence of
+updates depends only on the messages, never on thread timing.
+
+Watchdog (status.stale_reason says why no setpoint was sent):
+- a mocap sample marked invalid (a tracking dropout) is skipped;
+- a mocap sample older than controller.mocap_stale_ms behind the run's clock is skipped;
+- joint angles older than controller.joints_stale_ms behind the mocap sample stop the setpoints
+  (r_oc would be wrong), as does having no joint state or no reference at all.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass
+
+import zenoh
+
+from bridge.msgs import (
+    AttitudeSetpoint,
+    Clock,
+    ControllerEngageRequest,
+    ControllerKind,
+    ControllerStatus,
+    FcuAttitude,
+    JointState,
+    Keys,
+    LockstepAck,
+    MocapSample,
+    ReferenceTrajectory,
+    ServiceReply,
+    ServiceResult,
+)
+from controller.interface import ControlInput
+from controller.position_controller import PositionController
+from controller.status import status_message
+from controller.trajectories import Trajectory, from_message
+from uam.config import UamConfig
+from uam.transport import OrderedInbox, ServiceServer, TypedPublisher
+
+log = logging.getLogger(__name__)
+
+_ZERO = (0.0, 0.0, 0.0)
+
+
+@dataclass
+class NodeCounters:
+    setpoints: int = 0
+    skipped_invalid: int = 0
+    skipped_stale_mocap: int = 0
+    skipped_stale_joints: int = 0
+    refused: int = 0
+    acks: int = 0
+
+
+class ControllerNode:
+    def __init__(self, session: zenoh.Session, cfg: UamConfig, keys: Keys, kind: str, lockstep: bool) -> None:
+        self.cfg = cfg
+        self.keys = keys
+        self.kind = ControllerKind(kind)
+        self.lockstep = lockstep
+        self.controller = PositionController.from_config(cfg, kind)
+        self.counters = NodeCounters()
+        self.wakeup = threading.Event()
+        w = self.wakeup
+        self._inbox = OrderedInbox(session, wakeup=w)
+        self._inbox.subscribe("mocap", keys.mocap, MocapSample)
+        self._inbox.subscribe("joints", keys.joints_state, JointState)
+        self._inbox.subscribe("attitude", keys.fcu_attitude, FcuAttitude)
+        self._inbox.subscribe("reference", keys.reference, ReferenceTrajectory)
+        self._inbox.subscribe("clock", keys.clock, Clock)
+        self._engage = ServiceServer(session, keys.controller_engage, ControllerEngageRequest, self._on_engage, wakeup=w)
+        self._setpoint_pub = TypedPublisher(session, keys.setpoint_attitude, AttitudeSetpoint)
+        self._status_pub = TypedPublisher(session, keys.controller_status, ControllerStatus)
+        self._ack_pub = TypedPublisher(session, keys.lockstep_ack, LockstepAck)
+        self._trajectory: Trajectory | None = None
+        self._joint_state: JointState | None = None
+        self._fcu_attitude: FcuAttitude | None = None
+        self._clock_t_us = 0
+        self._seq = 0
+        self._stale_reason = "not engaged"
+
+    # ---------------------------------------------------------------- loop
+    def spin_once(self, timeout_s: float) -> int:
+        """Wait for input, handle everything that arrived in arrival order; returns mocap samples handled."""
+        if self.wakeup.wait(timeout_s):
+            self.wakeup.clear()
+        if self.lockstep and self._clock_t_us == 0:
+            # Hello until the clock starts: the lockstep chain waits for every participant.
+            self._ack_pub.put(LockstepAck(t_us=0, seq=self._next_seq(), node="controller"))
+        self._engage.serve_pending(self._clock_t_us)
+        handled = 0
+        # Arrival order is the publishers' order (the sitl publishes a tick's
+        # samples before the tick), so acking a tick here means every sample
+        # it covers has been handled, and staleness is judged against the
+        # clock as it was when the sample arrived.
+        for name, msg in self._inbox.drain():
+            if name == "mocap":
+                self._handle_sample(msg)  # type: ignore[arg-type]
+                handled += 1
+            elif name == "joints":
+                self._joint_state = msg  # type: ignore[assignment]
+            elif name == "attitude":
+                self._fcu_attitude = msg  # type: ignore[assignment]
+            elif name == "reference":
+                self._set_reference(msg)  # type: ignore[arg-type]
+            elif name == "clock":
+                self._clock_t_us = max(self._clock_t_us, msg.t_us)
+                if self.lockstep:
+                    self._ack_pub.put(LockstepAck(t_us=msg.t_us, seq=self._next_seq(), node="controller"))
+                    self.counters.acks += 1
+        return handled
+
+    def _set_reference(self, ref: ReferenceTrajectory) -> None:
+        try:
+            self._trajectory = from_message(ref)
+        except ValueError as exc:
+            log.warning("reference refused: %s", exc)
+
+    def _on_engage(self, req: ControllerEngageRequest) -> ServiceReply:
+        seq = self._next_seq()
+        if not req.engage:
+            self.controller.disengage()
+            self._stale_reason = "not engaged"
+            return ServiceReply(t_us=self._clock_t_us, seq=seq, result=ServiceResult.OK, reason="disengaged")
+        if self._trajectory is None:
+            return ServiceReply(t_us=self._clock_t_us, seq=seq, result=ServiceResult.DENIED,
+                                reason="no reference received yet: publish one before engaging")
+        self.controller.engage()  # resets the RISE integral; e2(0) is taken from the next sample
+        self._stale_reason = ""
+        return ServiceReply(t_us=self._clock_t_us, seq=seq, result=ServiceResult.OK, reason=f"{self.kind.value} engaged")
+
+    def _handle_sample(self, sample: MocapSample) -> None:
+        reason = self._why_not_usable(sample)
+        if reason:
+            self._publish_status(sample.t_us, reason)
+            return
+        assert self._trajectory is not None and self._joint_state is not None
+        t_s = sample.t_us * 1e-6
+        rates = self._fcu_attitude.body_rate_flu_radps if self._fcu_attitude is not None else _ZERO
+        inp = ControlInput(
+            t_s=t_s,
+            pos_enu_m=sample.pos_enu_m,
+            vel_enu_mps=sample.vel_enu_mps,
+            q_enu_flu_wxyz=sample.q_enu_flu_wxyz,
+            body_rate_flu_radps=rates,
+            right_joint_pos_rad=self._joint_state.right.joint_pos_rad,
+            left_joint_pos_rad=self._joint_state.left.joint_pos_rad,
+            reference=self._trajectory.sample(t_s),
+        )
+        out = self.controller.update(inp)
+        if out.refused:
+            # The library keeps the last safe output; we do not re-send it: a stale
+            # command must not look fresh to the bridge's watchdog.
+            self.counters.refused += 1
+            self._publish_status(sample.t_us, "")
+            return
+        self._setpoint_pub.put(
+            AttitudeSetpoint(t_us=sample.t_us, seq=self._next_seq(), q_enu_flu_wxyz=out.q_enu_flu_wxyz,
+                             thrust_n=out.thrust_n, controller=self.kind)
+        )
+        self.counters.setpoints += 1
+        self._publish_status(sample.t_us, "")
+
+    def _why_not_usable(self, sample: MocapSample) -> str:
+        if not self.controller.engaged:
+            return "not engaged"
+        if not sample.valid:
+            self.counters.skipped_invalid += 1
+            return "mocap sample invalid (tracking lost)"
+        if self._clock_t_us - sample.t_us > self.cfg.controller.mocap_stale_ms * 1000:
+            self.counters.skipped_stale_mocap += 1
+            return f"mocap stale: {(self._clock_t_us - sample.t_us) / 1000:.0f} ms behind the clock"
+        if self._joint_state is None:
+            self.counters.skipped_stale_joints += 1
+            return "no joint state received"
+        age_ms = (sample.t_us - self._joint_state.t_us) / 1000
+        if age_ms > self.cfg.controller.joints_stale_ms:
+            self.counters.skipped_stale_joints += 1
+            return f"joints stale: {age_ms:.0f} ms older than the mocap sample"
+        if self._trajectory is None:
+            return "no reference"
+        return ""
+
+    def _publish_status(self, t_us: int, reason: str) -> None:
+        msg = status_message(self.controller.status(), t_us, self._next_seq(), self.kind, stale_reason=reason)
+        self._status_pub.put(msg)
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def decode_errors(self) -> int:
+        return self._inbox.total_decode_errors() + self._engage.bad_requests
+
+    def close(self) -> None:
+        self._inbox.undeclare()
+        self._engage.undeclare()
+        for pub in (self._setpoint_pub, self._status_pub, self._ack_pub):
+            pub.undeclare()

@@ -1,0 +1,139 @@
+"""`uam controller` as a real process on Zenoh: setpoints per mocap sample, acks, watchdog, bad input."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from bridge.msgs import (
+    ArmJointState, AttitudeSetpoint, Clock, ControllerEngageRequest, ControllerStatus, FcuAttitude, JointState, Keys,
+    LockstepAck, MocapSample, Pacing, ReferenceKind, ReferenceTrajectory, ServiceResult,
+)
+from tests.ports import free_tcp_port
+from uam.config.links import ZenohConfig
+from uam.transport import Mailbox, TypedPublisher, call_service, open_session
+
+VEHICLE = "ctl-test"
+
+
+@pytest.fixture()
+def controller_proc():
+    port = free_tcp_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "dnn-rise",
+         "--set", f"vehicle.name={VEHICLE}", "--set", f"zenoh.listen=[tcp/127.0.0.1:{port}]"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    yield proc, port
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+
+
+def joints(t_us: int) -> JointState:
+    arm = ArmJointState(joint_pos_rad=(0.1, 0.2, 0.0), joint_vel_radps=(0.0, 0.0, 0.0), claw_pos_rad=0.0, claw_vel_radps=0.0)
+    return JointState(t_us=t_us, seq=0, right=arm, left=arm)
+
+
+def mocap(t_us: int, z: float = 0.98, valid: bool = True) -> MocapSample:
+    return MocapSample(t_us=t_us, seq=0, pos_enu_m=(0.02, -0.01, z), vel_enu_mps=(0.0, 0.0, 0.0),
+                       q_enu_flu_wxyz=(1.0, 0.0, 0.0, 0.0), valid=valid)
+
+
+def wait_for(pred, timeout_s=5.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_controller_process_end_to_end(controller_proc):
+    proc, port = controller_proc
+    keys = Keys(VEHICLE)
+    with open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as s:
+        pubs = {name: TypedPublisher(s, keys.key(name), cls) for name, cls in [
+            ("mocap", MocapSample), ("joints_state", JointState), ("fcu_attitude", FcuAttitude),
+            ("reference", ReferenceTrajectory), ("clock", Clock)]}
+        setpoints = Mailbox(s, keys.setpoint_attitude, AttitudeSetpoint, capacity=10_000)
+        status = Mailbox(s, keys.controller_status, ControllerStatus, capacity=10_000)
+        acks = Mailbox(s, keys.lockstep_ack, LockstepAck, capacity=10_000)
+        tick_acks: list[int] = []  # acks of real ticks (t_us > 0); t_us = 0 is the node's hello
+
+        def acked(n: int) -> bool:
+            tick_acks.extend(a.t_us for a in acks.drain() if a.t_us > 0)
+            return len(tick_acks) >= n
+
+        # Engaging before a reference exists is refused with a reason (and proves the node is up).
+        def engage_reply():
+            return call_service(s, keys.controller_engage, ControllerEngageRequest(t_us=0, seq=1, engage=True), 1.0)
+        assert wait_for(lambda: engage_reply().result is not ServiceResult.TIMEOUT, 15.0)
+        assert wait_for(lambda: any(a.t_us == 0 and a.node == "controller" for a in acks.drain()))  # hello
+        first = engage_reply()
+        assert first.result is ServiceResult.DENIED and "reference" in first.reason
+
+        pubs["reference"].put(ReferenceTrajectory(t_us=0, seq=1, kind=ReferenceKind.HOLD, t0_us=0, origin_enu_m=(0.0, 0.0, 1.0)))
+        assert wait_for(lambda: engage_reply().result is ServiceResult.OK)
+
+        def step(t_us: int, sample: MocapSample | None, with_joints: bool = True):
+            if with_joints:
+                pubs["joints_state"].put(joints(t_us))
+            pubs["fcu_attitude"].put(FcuAttitude(t_us=t_us, seq=0, q_enu_flu_wxyz=(1.0, 0.0, 0.0, 0.0),
+                                                 body_rate_flu_radps=(0.0, 0.0, 0.1)))
+            if sample is not None:
+                pubs["mocap"].put(sample)
+            pubs["clock"].put(Clock(t_us=t_us, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
+
+        # 1) 50 good samples: one setpoint each, stamped with the sample's time; one ack per tick.
+        times = [10_000 * k for k in range(1, 51)]
+        for t in times:
+            step(t, mocap(t))
+        assert wait_for(lambda: acked(50))
+        sps = setpoints.drain()
+        st0 = status.drain()
+        missing = sorted(set(times) - {sp.t_us for sp in sps})
+        assert missing == [], [(m.t_us, m.stale_reason) for m in st0 if m.t_us in missing]
+        assert all(math.isfinite(sp.thrust_n) and 30.0 < sp.thrust_n < 70.0 for sp in sps)
+        assert sps[-1].controller.value == "dnn-rise"
+        assert tick_acks == times
+        # below the reference: more thrust than hover at the end (integral and proportional terms)
+        assert sps[-1].thrust_n > 4.85 * 9.8
+
+        # 2) a NaN sample is refused: no setpoint, status counts it.
+        t = 510_000
+        bad = MocapSample(t_us=t, seq=0, pos_enu_m=(math.nan, 0.0, 1.0), vel_enu_mps=(0.0, 0.0, 0.0),
+                          q_enu_flu_wxyz=(1.0, 0.0, 0.0, 0.0), valid=True)
+        step(t, bad)
+        # 3) an invalid (dropout) sample is skipped with a reason.
+        step(520_000, mocap(520_000, valid=False))
+        assert wait_for(lambda: acked(52))
+        assert setpoints.drain() == []
+        st = status.drain()
+        assert st[-2].rejected_samples >= 1 and "non-finite" in st[-2].stale_reason
+        assert "invalid" in st[-1].stale_reason
+
+        # 4) garbage on every subscribed key: counted, nothing crashes, service goes on.
+        for name in ("mocap", "joints_state", "fcu_attitude", "reference", "clock"):
+            s.put(keys.key(name), b"\x00\x01garbage")
+        # 5) joints stop: setpoints stop once they are older than joints_stale_ms (200 ms).
+        n_before = len(tick_acks)
+        late = [530_000 + 10_000 * k for k in range(40)]
+        for tt in late:
+            step(tt, mocap(tt), with_joints=False)
+        assert wait_for(lambda: acked(n_before + 40))
+        sps = setpoints.drain()
+        st = status.drain()
+        assert sps, "setpoints go on while joints are fresh enough"
+        assert max(sp.t_us for sp in sps) <= 520_000 + 200_000
+        assert "joints stale" in st[-1].stale_reason
+        assert proc.poll() is None
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0, out
+    assert "decode errors 5" in out

@@ -1,0 +1,99 @@
+"""``uam fly MISSION``: start sitl, bridge, controller and the mission as separate processes and fly.
+
+The children and their arguments come from uam/stack.py (the same commands the
+compose files run). Zenoh runs embedded on loopback (peers, no router). When
+the mission exits the run is over; any child dying first, Ctrl-C, SIGTERM or
+the wall-clock limit stops every child (uam/supervisor.py) and the run is
+reported with the reason. Writes ``DIR/result.json``, plots, ``run.mcap`` and
+one log per process under ``DIR/logs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import time
+from pathlib import Path
+
+from missions import MISSIONS
+from uam.commands.common import add_config_arguments, config_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", choices=MISSIONS)
+    add_fly_arguments(parser)
+
+
+def add_fly_arguments(parser: argparse.ArgumentParser) -> None:
+    add_config_arguments(parser)
+    parser.add_argument("--controller", choices=("dnn-rise", "rise", "pd"), default="dnn-rise")
+    parser.add_argument("--out", metavar="DIR", default=None, help="results folder (default: runs/MISSION-CONTROLLER)")
+    parser.add_argument("--instance", type=int, default=0, help="stack instance (offsets ports and keys)")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--speed", type=float, default=1.0, metavar="FACTOR", help="realtime speed factor")
+    parser.add_argument("--timeout", type=float, default=900.0, metavar="S", help="wall-clock limit of the run")
+
+
+def free_tcp_ports(n: int) -> list[int]:
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def fly(args: argparse.Namespace, mission: str, controller: str, out_dir: Path) -> dict:
+    """Fly one mission with one controller; returns the result dict (also in out_dir/result.json)."""
+    from uam.stack import PROCESSES, StackOptions, embedded_topology, stack_children
+    from uam.supervisor import Supervisor
+
+    overrides = list(args.overrides)
+    if args.seed is not None:
+        overrides.append(f"scenario.seed={args.seed}")
+    ports = dict(zip(PROCESSES, free_tcp_ports(len(PROCESSES))))
+    listen, connect = embedded_topology(ports)
+    opts = StackOptions(
+        mission=mission, controller=controller, config_path=args.config, overrides=tuple(overrides),
+        instance=args.instance, pacing=args.pacing, speed=args.speed, out_dir=str(out_dir),
+        zenoh_listen=listen, zenoh_connect=connect,
+    )
+    out_dir.mkdir(parents=True, exist_ok=True)
+    result_path = out_dir / "result.json"
+    if result_path.exists():
+        result_path.unlink()  # never report a previous run's result
+    t0 = time.monotonic()
+    outcome = Supervisor(log_dir=out_dir / "logs").run(stack_children(opts), primary="mission", timeout_s=args.timeout)
+    if result_path.exists():
+        result = json.loads(result_path.read_text())
+        if not outcome.ok and result.get("status") == "complete":
+            result["status"], result["reason"] = "aborted", outcome.detail
+    else:
+        status = "timeout" if outcome.reason.value == "timeout" else "aborted"
+        result = {"mission": mission, "controller": controller, "status": status, "reason": outcome.detail,
+                  "seed": _seed(args), "pacing": args.pacing, "sim_time_s": None,
+                  "wall_time_s": round(time.monotonic() - t0, 3)}
+    result["stack_exit_codes"] = dict(outcome.exit_codes)
+    result_path.write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def _seed(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    return cfg.scenario.seed if cfg is not None else -1
+
+
+def run(args: argparse.Namespace) -> int:
+    if config_from_args(args) is None:  # fail fast, with the config error, before starting anything
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / f"{args.mission}-{args.controller}"
+    result = fly(args, args.mission, args.controller, out)
+    print(json.dumps(result, indent=2))
+    print(f"results in {out}/", file=sys.stderr)
+    return 0 if result.get("status") == "complete" else 1
