@@ -78,9 +78,9 @@ class Autopilot:
         self.posctl = PositionController(PositionGains(gravity=v.gravity_mps2))
         self.attctl = AttitudeController()
         inertia_frd = tuple(v.body_inertia_kgm2)  # diagonal: identical in FLU and FRD
-        self.ratectl = RateController(inertia_frd)  # type: ignore[arg-type]
         r = v.rotor
         self.mixer = QuadXMixer(r.max_thrust_n, r.arm_length_m, r.yaw_moment_per_thrust_m, r.thrust_model_factor)
+        self.ratectl = RateController(inertia_frd, self.mixer.max_torque_nm())  # type: ignore[arg-type]
         self.battery = Battery(cells=self.params.get_int("BAT_N_CELLS"), capacity_mah=self.params["BAT_CAPACITY"])
         self._apply_params()
         self.params.on_change(lambda name, value: self._apply_params())

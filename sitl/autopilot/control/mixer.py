@@ -28,6 +28,10 @@ class QuadXMixer:
         self.fac = thrust_model_factor
         self.saturated: tuple[bool, bool, bool] = (False, False, False)
 
+    def max_torque_nm(self) -> Vec3:
+        """Full torque authority per axis (roll, pitch, yaw; body FRD) at zero collective margin."""
+        return (2.0 * self.fmax * self.d, 2.0 * self.fmax * self.d, 2.0 * self.fmax * self.k)
+
     def _alloc(self, collective_n: float, torque: Vec3) -> list[float]:
         d, k = self.d, self.k
         c = collective_n / 4.0
