@@ -84,6 +84,7 @@ MAV_TYPE_GCS = 6
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
+LOCKSTEP_RX_GRACE_S = 0.05  # wall time to wait for FCU frames a lockstep tick says were sent
 CAP_PARAM_ENCODE_BYTEWISE = 16
 CAP_PARAM_ENCODE_C_CAST = 131072
 
@@ -121,7 +122,7 @@ class BridgeNode:
         # everything they sent up to it has been forwarded to the FCU
         self.lockstep = pacing == "lockstep"
         self.lockstep_wait_for = tuple(lockstep_wait_for)
-        self._ticks: collections.deque[int] = collections.deque()
+        self._ticks: collections.deque[tuple[int, int]] = collections.deque()  # (t_us, last FCU frame seq by then)
         self._acked_by: dict[str, int] = {}
         self.keys = Keys(vehicle_name_for_instance(cfg.vehicle.name, instance))
         self.t0 = time.monotonic()
@@ -187,6 +188,8 @@ class BridgeNode:
         now = time.monotonic()
         self._next_heartbeat = now
         self._next_hello = now
+        self._rx_wait_since: float | None = None
+        self._fcu_last_rx_seq = -1
         self._next_status = now + 1.0 / b.status_rate_hz
         self._next_timesync = now + 0.1 if b.timesync_rate_hz > 0 else math.inf
 
@@ -318,6 +321,8 @@ class BridgeNode:
                     continue
                 for link, data, datagram, addr in chunks:
                     self._on_bytes(ep, link, data, datagram, now, addr)
+            if self.lockstep and self._ticks:
+                self._lockstep_acks()
             for fd in writable:
                 ep = wfds.get(fd)
                 if ep is not None:
@@ -376,6 +381,8 @@ class BridgeNode:
         deadline = min(self._next_heartbeat, self._next_status, self._next_timesync, self.runner.next_deadline())
         if self.lockstep and self._clock is None:
             deadline = min(deadline, self._next_hello)
+        if self.lockstep and self._rx_wait_since is not None:
+            deadline = min(deadline, self._rx_wait_since + LOCKSTEP_RX_GRACE_S)
         if fv.connected:
             deadline = min(deadline, fv.last_heartbeat + b.heartbeat_timeout_s + 1e-3)
         wd = self.watchdog.deadline()
@@ -406,6 +413,8 @@ class BridgeNode:
     def _on_frame(self, ep: Endpoint, link: str, f: Frame, now: float) -> None:
         from_fcu = ep is self.fcu
         self.c[f"rx_frames_{ep.name}"] += 1
+        if from_fcu and f.sysid == self.b.target_system_id and f.compid == self.b.target_component_id:
+            self._fcu_last_rx_seq = f.seq
         if from_fcu and self.verifier is not None:
             if not self.verifier.verify(f):
                 self.c["fcu_rx_signing_rejected"] += 1
@@ -729,7 +738,7 @@ class BridgeNode:
                 self._clock = msg
                 self._clock_at = now
                 if self.lockstep:
-                    self._ticks.append(msg.t_us)
+                    self._ticks.append((msg.t_us, msg.fcu_last_seq))
             elif name == "lockstep_ack":
                 if msg.node != "bridge":
                     self._acked_by[msg.node] = max(self._acked_by.get(msg.node, -1), msg.t_us)
@@ -743,10 +752,28 @@ class BridgeNode:
             self._lockstep_acks()
 
     def _lockstep_acks(self) -> None:
+        # Ack tick t_k once the nodes we follow acked it AND the last FCU frame the sitl had
+        # sent when it published the tick (by MAVLink seq) has been read and published, so
+        # telemetry on Zenoh is up to date as of t_k; a frame that never arrives is waited
+        # for only LOCKSTEP_RX_GRACE_S of wall time.
         while self._ticks:
-            t_k = self._ticks[0]
+            t_k, fcu_seq = self._ticks[0]
             if any(self._acked_by.get(n, -1) < t_k for n in self.lockstep_wait_for):
                 return
+            # seen "at or after" fcu_seq, modulo 256 (the sitl keeps sending while it waits)
+            behind = fcu_seq >= 0 and (self._fcu_last_rx_seq < 0 or (self._fcu_last_rx_seq - fcu_seq) % 256 >= 128)
+            if behind:
+                now = time.monotonic()
+                if self._rx_wait_since is None:
+                    self._rx_wait_since = now
+                    return
+                if now - self._rx_wait_since < LOCKSTEP_RX_GRACE_S:
+                    return
+                self.c["lockstep_rx_grace"] += 1
+                if self.c["lockstep_rx_grace"] <= 3:
+                    log.warning("lockstep t=%d: FCU frame seq %d not seen (last %d) after %.0f ms; going on",
+                                t_k, fcu_seq, self._fcu_last_rx_seq, LOCKSTEP_RX_GRACE_S * 1e3)
+            self._rx_wait_since = None
             self._ticks.popleft()
             self._publish("lockstep_ack", LockstepAck, t_us=t_k, node="bridge", mavlink_sent=self.frames_to_fcu)
 

@@ -20,6 +20,7 @@ Watchdog (status.stale_reason says why no setpoint was sent):
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 from dataclasses import dataclass
@@ -85,7 +86,8 @@ class ControllerNode:
         self._ack_pub = TypedPublisher(session, keys.lockstep_ack, LockstepAck)
         self._trajectory: Trajectory | None = None
         self._joint_state: JointState | None = None
-        self._fcu_attitude: FcuAttitude | None = None
+        self._attitudes: collections.deque[FcuAttitude] = collections.deque(maxlen=1024)
+        self._tick_us = int(round(1e6 / cfg.scenario.mocap_rate_hz))
         self._clock_t_us = 0
         self._seq = 0
         self._stale_reason = "not engaged"
@@ -111,7 +113,7 @@ class ControllerNode:
             elif name == "joints":
                 self._joint_state = msg  # type: ignore[assignment]
             elif name == "attitude":
-                self._fcu_attitude = msg  # type: ignore[assignment]
+                self._attitudes.append(msg)  # type: ignore[arg-type]
             elif name == "reference":
                 self._set_reference(msg)  # type: ignore[arg-type]
             elif name == "clock":
@@ -147,7 +149,8 @@ class ControllerNode:
             return
         assert self._trajectory is not None and self._joint_state is not None
         t_s = sample.t_us * 1e-6
-        rates = self._fcu_attitude.body_rate_flu_radps if self._fcu_attitude is not None else _ZERO
+        att = self._attitude_for_sample()
+        rates = att.body_rate_flu_radps if att is not None else _ZERO
         inp = ControlInput(
             t_s=t_s,
             pos_enu_m=sample.pos_enu_m,
@@ -171,6 +174,28 @@ class ControllerNode:
         )
         self.counters.setpoints += 1
         self._publish_status(sample.t_us, "")
+
+    def _attitude_for_sample(self) -> FcuAttitude | None:
+        """The FCU attitude (for ω in F_c) to use with the mocap sample being handled.
+
+        Realtime: the latest. Lockstep: the latest stamped at least two ticks before
+        the tick being handled. FCU telemetry comes through the bridge, on another
+        link than the mocap, so which of the newest samples has arrived is a race;
+        anything two ticks old was published before the bridge acked the previous
+        tick, i.e. before the sitl published this mocap sample (docs/lockstep.md).
+        The 20 ms delay on ω is immaterial for m_t R[ω×(ω×r_oc)].
+        """
+        atts = self._attitudes
+        if not self.lockstep:
+            while len(atts) > 1:
+                atts.popleft()
+            return atts[0] if atts else None
+        horizon = self._clock_t_us - self._tick_us
+        while len(atts) > 1 and atts[1].t_us <= horizon:
+            atts.popleft()
+        if atts and atts[0].t_us <= horizon:
+            return atts[0]
+        return None
 
     def _why_not_usable(self, sample: MocapSample) -> str:
         if not self.controller.engaged:

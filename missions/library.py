@@ -53,7 +53,7 @@ from bridge.msgs import (
     WorldStatus,
 )
 from missions.results import RunStatus
-from uam.transport import Mailbox, TypedPublisher, call_service
+from uam.transport import OrderedInbox, TypedPublisher, call_service
 
 log = logging.getLogger(__name__)
 
@@ -112,6 +112,7 @@ class Vehicle:
         lockstep: bool,
         timeouts: Timeouts = Timeouts(),
         on_tick: Callable[["Vehicle"], None] | None = None,
+        follow_acks: tuple[str, ...] = ("bridge",),
     ) -> None:
         self.keys = keys
         self.lockstep = lockstep
@@ -122,20 +123,28 @@ class Vehicle:
         self._listeners: list[Callable[[Vehicle], None]] = []
         self.airborne_expected = False  # set between take-off and landing: touching the ground then is a crash
         self._wake = threading.Event()
-        self._clock = Mailbox(session, keys.clock, Clock, capacity=1024, wakeup=self._wake)
-        self._fcu = Mailbox(session, keys.fcu_state, FcuState, capacity=16, wakeup=self._wake)
-        self._text = Mailbox(session, keys.fcu_statustext, StatusText, capacity=64, wakeup=self._wake)
-        self._mocap = Mailbox(session, keys.mocap, MocapSample, capacity=1024, wakeup=self._wake)
-        self._ctrl = Mailbox(session, keys.controller_status, ControllerStatus, capacity=1024, wakeup=self._wake)
-        self._world = Mailbox(session, keys.world_status, WorldStatus, capacity=1024, wakeup=self._wake)
-        self._mailboxes = (self._clock, self._fcu, self._text, self._mocap, self._ctrl, self._world)
+        # One inbox in arrival order (uam.transport.OrderedInbox): in lockstep a tick is handed
+        # to the mission only together with everything that arrived before the bridge's ack of
+        # it, so what the mission sees at tick t never depends on thread timing.
+        self._inbox = OrderedInbox(session, wakeup=self._wake)
+        for name, key, cls in (
+            ("clock", keys.clock, Clock),
+            ("fcu", keys.fcu_state, FcuState),
+            ("text", keys.fcu_statustext, StatusText),
+            ("mocap", keys.mocap, MocapSample),
+            ("controller", keys.controller_status, ControllerStatus),
+            ("world", keys.world_status, WorldStatus),
+            ("ack", keys.lockstep_ack, LockstepAck),
+        ):
+            self._inbox.subscribe(name, key, cls)
+        self._buffer: list[tuple[str, Message]] = []
+        self.follow_acks = tuple(follow_acks) if lockstep else ()
         self.history = History()
         self.recording = False
         self._ref_pub = TypedPublisher(session, keys.reference, ReferenceTrajectory)
         self._joints_pub = TypedPublisher(session, keys.joints_cmd, JointCommand)
         self._gripper_pub = TypedPublisher(session, keys.gripper_cmd, GripperCommand)
         self._ack_pub = TypedPublisher(session, keys.lockstep_ack, LockstepAck)
-        self._pending_ticks: list[Clock] = []
         self._started = False
         self._unacked_t_us: int | None = None
         self.t_us = 0
@@ -155,12 +164,9 @@ class Vehicle:
         self._unacked_t_us = None
         deadline = time.monotonic() + self.timeouts.clock_wall_s
         while True:
-            for tick in self._clock.drain():
-                if tick.t_us > self.t_us or not self._started:
-                    self._pending_ticks.append(tick)
-                elif self.lockstep:  # a re-sent tick we already handled: ack it again
-                    self._ack_pub.put(LockstepAck(t_us=tick.t_us, seq=self._next_seq(), node="mission"))
-            if self._pending_ticks:
+            self._buffer.extend(self._inbox.drain())
+            cut = self._ready_cut()
+            if cut is not None:
                 break
             if self.lockstep and not self._started:
                 # Hello: the sitl does not start its clock before every participant is up.
@@ -173,36 +179,66 @@ class Vehicle:
             self._wake.wait(0.1 if remaining <= 0 else min(remaining, 0.1))
             self._wake.clear()
         self._started = True
-        tick = self._pending_ticks.pop(0)
+        batch, self._buffer = self._buffer[:cut], self._buffer[cut:]
+        tick = self._apply(batch)
         self.t_us = tick.t_us
         self._unacked_t_us = tick.t_us
-        self._update_telemetry()
+        self._check_failsafe()
+        self._check_crash()
         for listener in self._listeners:
             listener(self)
         if self._on_tick is not None:
             self._on_tick(self)
         return tick
 
-    def _update_telemetry(self) -> None:
-        fcu = self._fcu.latest()
-        if fcu is not None:
-            self.telemetry.fcu = fcu
-        self.telemetry.statustexts.extend(self._text.drain())
-        mocap = self._mocap.drain()
-        if mocap:
-            self.telemetry.mocap = mocap[-1]
-        ctrl = self._ctrl.drain()
-        if ctrl:
-            self.telemetry.controller = ctrl[-1]
-        world = self._world.drain()
-        if world:
-            self.telemetry.world = world[-1]
-        if self.recording:
-            self.history.mocap.extend(mocap)
-            self.history.controller.extend(ctrl)
-            self.history.world.extend(world)
-        self._check_failsafe()
-        self._check_crash()
+    def _ready_cut(self) -> int | None:
+        """How much of the buffer makes up the next tick, or None while it is incomplete."""
+        if self._started:
+            kept = []
+            for name, msg in self._buffer:
+                if name == "clock" and msg.t_us <= self.t_us:  # a re-sent tick we already handled
+                    if self.lockstep:
+                        self._ack_pub.put(LockstepAck(t_us=msg.t_us, seq=self._next_seq(), node="mission"))
+                    continue
+                kept.append((name, msg))
+            self._buffer = kept
+        clock_at = next((i for i, (name, _) in enumerate(self._buffer) if name == "clock"), None)
+        if clock_at is None:
+            return None
+        t_k = self._buffer[clock_at][1].t_us
+        cut = clock_at + 1
+        for node in self.follow_acks:
+            idx = next((i for i, (name, msg) in enumerate(self._buffer)
+                        if name == "ack" and msg.node == node and msg.t_us >= t_k), None)
+            if idx is None:
+                return None
+            cut = max(cut, idx + 1)
+        return cut
+
+    def _apply(self, batch: list[tuple[str, Message]]) -> Clock:
+        tick: Clock | None = None
+        for name, msg in batch:
+            if name == "clock":
+                tick = tick or msg  # type: ignore[assignment]
+            elif name == "fcu":
+                self.telemetry.fcu = msg  # type: ignore[assignment]
+                self._check_failsafe()
+            elif name == "text":
+                self.telemetry.statustexts.append(msg)  # type: ignore[arg-type]
+            elif name == "mocap":
+                self.telemetry.mocap = msg  # type: ignore[assignment]
+                if self.recording:
+                    self.history.mocap.append(msg)  # type: ignore[arg-type]
+            elif name == "controller":
+                self.telemetry.controller = msg  # type: ignore[assignment]
+                if self.recording:
+                    self.history.controller.append(msg)  # type: ignore[arg-type]
+            elif name == "world":
+                self.telemetry.world = msg  # type: ignore[assignment]
+                if self.recording:
+                    self.history.world.append(msg)  # type: ignore[arg-type]
+        assert tick is not None  # _ready_cut only cuts after a new clock tick
+        return tick
 
     def _check_crash(self) -> None:
         w = self.telemetry.world
@@ -325,7 +361,6 @@ class Vehicle:
 
     def close(self) -> None:
         """Undeclare everything (a live callback subscriber hangs interpreter exit)."""
-        for box in self._mailboxes:
-            box.undeclare()
+        self._inbox.undeclare()
         for pub in (self._ref_pub, self._joints_pub, self._gripper_pub, self._ack_pub):
             pub.undeclare()

@@ -338,15 +338,23 @@ class ServiceReply(Message, frozen=True, array_like=True):
 
 # ---------------------------------------------------------------- clock
 class Clock(Message, frozen=True, array_like=True):
-    """The run's clock as the time source publishes it."""
+    """The run's clock as the time source publishes it: the end-of-tick marker in lockstep.
+
+    ``fcu_last_seq`` (lockstep, SITL): the MAVLink sequence number of the last
+    frame the autopilot had sent to the bridge's link when it published the
+    tick, so that the bridge acks the tick only after it has read that frame
+    (docs/lockstep.md). A sequence number, not a count: frames sent before the
+    bridge was listening are lost and would offset any count. -1 where unknown.
+    """
 
     TYPE_ID: ClassVar[int] = 40
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     t_us: TimeUs
     seq: Seq
     pacing: Pacing
     speed_factor: float
+    fcu_last_seq: Annotated[int, msgspec.Meta(ge=-1, le=255)] = -1
 
 
 class LockstepAck(Message, frozen=True, array_like=True):

@@ -98,7 +98,8 @@ def _run_with(sessions, **kw):
     stack_session, mission_session = sessions
     keys = Keys("t1")
     stack = FakeStack(stack_session, keys, **kw)
-    vehicle = Vehicle(mission_session, keys, lockstep=kw.get("lockstep", True), timeouts=Timeouts(clock_wall_s=2.0))
+    vehicle = Vehicle(mission_session, keys, lockstep=kw.get("lockstep", True), timeouts=Timeouts(clock_wall_s=2.0),
+                      follow_acks=())  # the stand-in has no bridge
     stack.thread.start()
     return stack, vehicle
 

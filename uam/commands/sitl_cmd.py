@@ -30,6 +30,7 @@ log = logging.getLogger("uam.sitl")
 LOCKSTEP_GUARD_S = 5.0
 LOCKSTEP_STARTUP_S = 60.0  # wall time for every lockstep participant to say hello
 CLOCK_RESEND_S = 0.2
+RX_GRACE_S = 0.05  # wall time to wait for the bridge's frames to arrive on the onboard link
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     if args.instance < 0 or args.speed <= 0.0:
         print("uam sitl: --instance must be >= 0 and --speed > 0", file=sys.stderr)
         return 2
+    import msgspec
+
     from bridge.msgs import (
         GripperCommand,
         JointCommand,
@@ -123,8 +126,18 @@ def run(args: argparse.Namespace) -> int:
                 runner.handle_gripper_command(msg)
 
         last_clock: list[Clock] = []
+        lockstep_rx_grace = [0]
+
+        onboard = next((link for link in getattr(autopilot, "links", ()) if link.name == "onboard"), None)
+        bridge_sent: dict[int, int] = {}  # tick -> frames the bridge had sent to the FCU when it acked
+
+        def onboard_rx_frames() -> int:
+            c = onboard.counters
+            return c.rx_messages + c.rx_bad_crc + c.rx_unknown_msg + c.rx_unsigned_dropped + c.rx_bad_signature + c.rx_replay
 
         def publish_clock(msg: Clock) -> None:
+            if onboard is not None and onboard.counters.tx_messages > 0:
+                msg = msgspec.structs.replace(msg, fcu_last_seq=(onboard.enc.seq - 1) & 0xFF)
             last_clock[:] = [msg]
             pub_clock.put(msg)
 
@@ -136,12 +149,27 @@ def run(args: argparse.Namespace) -> int:
             assert runner is not None and mb_ack is not None
             deadline = time.monotonic() + LOCKSTEP_GUARD_S
             resend_at = time.monotonic() + CLOCK_RESEND_S
+            rx_wait_until: float | None = None
             while not stop.is_set():
                 for ack in mb_ack.drain():
                     acks[ack.node] = max(acks.get(ack.node, -1), ack.t_us)
+                    if ack.node == "bridge" and ack.t_us == t_us:
+                        bridge_sent[t_us] = ack.mavlink_sent
                 missing = [n for n in wait_nodes if acks.get(n, -1) < t_us]
                 if not missing:
-                    return
+                    # Every frame the bridge sent before acking must be read before the clock
+                    # moves on (UDP and Zenoh are not ordered with each other). A frame that
+                    # never parses must not hang the run: after RX_GRACE_S we go on, counted.
+                    need = bridge_sent.pop(t_us, 0)
+                    if onboard is None or autopilot is None or onboard_rx_frames() >= need:
+                        return
+                    now = time.monotonic()
+                    if rx_wait_until is None:
+                        rx_wait_until = now + RX_GRACE_S
+                    elif now > rx_wait_until:
+                        lockstep_rx_grace[0] += 1
+                        return
+                    bridge_sent[t_us] = need
                 now = time.monotonic()
                 if now > deadline:
                     failure.append(f"no lockstep ack for t_us={t_us} from {', '.join(missing)} within {LOCKSTEP_GUARD_S} s")
@@ -215,8 +243,9 @@ def run(args: argparse.Namespace) -> int:
             for pub in (pub_mocap, pub_joints, pub_clock, pub_status):
                 pub.undeclare()
             if runner is not None:
-                log.info("sitl stopped at t=%.3f s; rejected commands %d, decode errors %d", runner.t_us * 1e-6,
-                         runner.rejected_commands, mb_joints.decode_errors + mb_grip.decode_errors)
+                log.info("sitl stopped at t=%.3f s; rejected commands %d, decode errors %d, lockstep rx grace used %d",
+                         runner.t_us * 1e-6, runner.rejected_commands, mb_joints.decode_errors + mb_grip.decode_errors,
+                         lockstep_rx_grace[0])
                 runner.close()
             close = getattr(autopilot, "close", None)
             if callable(close):
