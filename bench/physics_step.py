@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -50,10 +51,12 @@ class TruthHoverController:
         a = np.array([[1.0] * 4, [-p[1] for p in geo.positions_frd_m], [p[0] for p in geo.positions_frd_m],
                       [s * k for s in geo.spin]])
         self.alloc = np.linalg.inv(a).tolist()
-        self.cpu_s = 0.0
+        self.cpu_s = 0.0  # wall time spent in on_imu (excluded from the world's figure)
+        self.thread_s = 0.0  # the same as CPU time of this thread
 
     def on_imu(self, sample):
         t0 = time.perf_counter()
+        k0 = time.thread_time()
         w = self.world
         tr = w.truth()
         m = w.total_mass_kg()
@@ -82,6 +85,7 @@ class TruthHoverController:
             ti = row[0] * u[0] + row[1] * u[1] + row[2] * u[2] + row[3] * u[3]
             cmds.append(w.thrust_to_command(ti))
         self.cpu_s += time.perf_counter() - t0
+        self.thread_s += time.thread_time() - k0
         return MotorCommand(t_us=sample.t_us, normalized=tuple(cmds))
 
     def on_gps(self, sample) -> None:
@@ -106,6 +110,7 @@ def bench_world(seconds: float, profile: bool) -> dict:
     chunk_us = 1_000_000
     steps_per_chunk = chunk_us // world.dt_us
     per_step = []
+    cpu_per_step = []  # CPU time of this thread: what the wall figure would be on an idle machine
     ctrl_per_step = []
     seq = 0
     t_start = runner.t_us
@@ -117,7 +122,9 @@ def bench_world(seconds: float, profile: bool) -> dict:
         prof.enable()
     while runner.t_us - t_start < seconds * 1e6:
         c0 = ctrl.cpu_s
+        k0 = ctrl.thread_s
         w0 = time.perf_counter()
+        t0 = time.thread_time()
         end = runner.t_us + chunk_us
         while runner.t_us < end:
             t = runner.t_us * 1e-6
@@ -127,8 +134,10 @@ def bench_world(seconds: float, profile: bool) -> dict:
             seq += 1
             runner.step(runner.t_us + 10_000)  # joint commands at 100 Hz, like a mission
         wall = time.perf_counter() - w0
+        cpu = time.thread_time() - t0
         c = ctrl.cpu_s - c0
         per_step.append((wall - c) / steps_per_chunk * 1e6)
+        cpu_per_step.append((cpu - (ctrl.thread_s - k0)) / steps_per_chunk * 1e6)
         ctrl_per_step.append(c / steps_per_chunk * 1e6)
     if prof is not None:
         import pstats
@@ -138,6 +147,7 @@ def bench_world(seconds: float, profile: bool) -> dict:
     tr = world.truth()
     result = {
         "us_per_step": statistics.median(per_step),
+        "cpu_us_per_step": statistics.median(cpu_per_step),
         "controller_us_per_step": statistics.median(ctrl_per_step),
         "rod_held": held and world.rod.state.value == "held",
         "final_pos_enu_m": frames.ned_to_enu(tr.pos_ned_m),
@@ -187,6 +197,9 @@ def main() -> int:
     print(f"world (vehicle + arms moving + rod held={w['rod_held']} + gusts + sensors): "
           f"{us:.2f} us per 1 ms step (median of 1 s chunks), real-time factor {rtf:.1f}x")
     print(f"  (stand-in controller, excluded: {w['controller_us_per_step']:.2f} us per step; final pos {w['final_pos_enu_m']})")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"  CPU time of the world per step (median of the same chunks): {w['cpu_us_per_step']:.2f} us; "
+          f"load average {load:.2f} on {os.cpu_count()} cores (wall > CPU when the machine is shared)")
     rp = bench_rotorpy(args.rotorpy_seconds) if args.rotorpy_seconds > 0 else None
     speedup = None
     if rp is None:

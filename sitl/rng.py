@@ -21,23 +21,40 @@ class NormalBlocks:
     """Standard normal draws of a fixed width, generated in blocks (a numpy call per draw is slow).
 
     ``next()`` returns a list of ``width`` Python floats. The sequence depends only on the
-    generator and the width, not on the block size.
+    generator and the width, not on the block size. A block is kept as one flat list of floats
+    (row-major: the rows of ``standard_normal((block, width))``), not a list of row lists: a
+    thousand long-lived little lists per block would feed the cyclic garbage collector.
     """
 
     def __init__(self, rng: np.random.Generator, width: int, block: int = 1024) -> None:
         self._rng = rng
         self._width = width
         self._block = block
-        self._rows: list[list[float]] = []
+        self._flat: list[float] = []
+        self._i = 0  # index of the next draw's first value in _flat
+
+    def _refill(self) -> None:
+        self._flat = self._rng.standard_normal((self._block, self._width)).ravel().tolist()
         self._i = 0
 
     def next(self) -> list[float]:
-        if self._i >= len(self._rows):
-            self._rows = self._rng.standard_normal((self._block, self._width)).tolist()
-            self._i = 0
-        row = self._rows[self._i]
-        self._i += 1
-        return row
+        i = self._i
+        if i >= len(self._flat):
+            self._refill()
+            i = 0
+        j = i + self._width
+        self._i = j
+        return self._flat[i:j]
+
+    def take_rest_flat(self) -> list[float]:
+        """All draws left in the current block (a new block if none is left), flat: the values of
+        the coming ``next()`` calls one after the other."""
+        if self._i >= len(self._flat):
+            self._refill()
+        i = self._i
+        rest = self._flat[i:] if i else self._flat
+        self._i = len(self._flat)
+        return rest
 
 
 class UniformBlocks:

@@ -48,6 +48,18 @@ class SimulationDiverged(RuntimeError):
 # A claw this far open from its closed position has let go of the rod.
 _RELEASE_OPEN_RAD = 0.05
 
+_Z3 = (0.0, 0.0, 0.0)
+_Z6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+_HELD = RodState.HELD
+_FALLING = RodState.FALLING
+_RESTING = RodState.RESTING
+_M_PER_FT = u.M_PER_FT
+_M_PER_IN = u.M_PER_IN
+_N_PER_LBF = u.N_PER_LBF
+_KG_PER_SLUG = u.KG_PER_SLUG
+_KGM2_PER_SLUGFT2 = u.KGM2_PER_SLUGFT2
+_LBFFT_PER_NM = u.LBFFT_PER_NM
+
 
 def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
@@ -100,11 +112,10 @@ class World:
         self._h_prev = (0.0, 0.0, 0.0)
         self._moment = (0.0, 0.0, 0.0)
         self._J = self.vehicle.inertia_frd_kgm2()
-        self._dJ = (0.0,) * 6
+        self._dJ = _Z6  # always this object when zero (step_once tests identity)
         self._P_tot = (0.0, 0.0, 0.0)
         self._Pdot = (0.0, 0.0, 0.0)
-        self._rod_pts_prev: tuple | None = None
-        self._rod_pts: tuple | None = None
+        self._rod_pts: tuple | None = None  # held rod's inertia points, flat (a_x, a_y, a_z, b_x, b_y, b_z)
         self._rod_P = (0.0, 0.0, 0.0)
         self._rod_L = (0.0, 0.0, 0.0)
         self._pending_shift: tuple[float, float, float] | None = None
@@ -115,6 +126,23 @@ class World:
         self.events: list[tuple[int, str]] = []  # (t_us, "grasp" | "miss" | "release" | "rest:<support>")
         self._last_rod_state = self.rod.state
 
+        # Per-step constants and cached JSBSim accessors (the hot path: see step_once).
+        self._inv_dt = 1.0 / self.dt
+        self._m_body_arms = self.body_mass_kg + self.arms.mass_kg
+        self._claw_closed_rad = cfg.arms.claw_closed_rad
+        self._gusts_active = self.gusts.active  # mean and std are fixed at construction
+        self._has_pulses = bool(self.pulses)
+        self._wind = ([], [], [])  # pre-computed winds (NED ft/s) for the coming steps, see GustModel
+        self._wind_i = 0
+        self._mounts_y = (self.arms.mounts[0][1], self.arms.mounts[1][1])
+        v = self.vehicle
+        self._get_pqr = v._pqr
+        self._wind_setters = tuple(v._wind_set)
+        self._arms_moment_setters = tuple(v._arms_m_set)
+        self._get_inertia = v._inertia
+        self._veh_run = v._run
+        self._arm_xz_setters = v._arm_xz_setters
+
     def close(self) -> None:
         self.vehicle.close()
 
@@ -122,14 +150,24 @@ class World:
     def set_motors(self, normalized) -> bool:
         """Hold these normalized commands (PX4 order). NaN / wrong length: ignored and counted."""
         try:
-            vals = tuple(float(c) for c in normalized)
+            vals = tuple(map(float, normalized))
         except (TypeError, ValueError):
             self.bad_motor_commands += 1
             return False
-        if len(vals) != 4 or not all(math.isfinite(c) for c in vals):
+        if len(vals) != 4:
             self.bad_motor_commands += 1
             return False
-        self._motors = tuple(0.0 if c < 0.0 else 1.0 if c > 1.0 else c for c in vals)
+        c0, c1, c2, c3 = vals
+        isfinite = math.isfinite
+        if not (isfinite(c0) and isfinite(c1) and isfinite(c2) and isfinite(c3)):
+            self.bad_motor_commands += 1
+            return False
+        self._motors = (
+            0.0 if c0 < 0.0 else 1.0 if c0 > 1.0 else c0,  # noqa: FURB136
+            0.0 if c1 < 0.0 else 1.0 if c1 > 1.0 else c1,  # noqa: FURB136
+            0.0 if c2 < 0.0 else 1.0 if c2 > 1.0 else c2,  # noqa: FURB136
+            0.0 if c3 < 0.0 else 1.0 if c3 > 1.0 else c3,  # noqa: FURB136
+        )
         self.vehicle.set_motors(self._motors)
         return True
 
@@ -187,117 +225,157 @@ class World:
             self.step_once()
 
     def step_once(self) -> None:
+        """One physics step t -> t + dt (the hot path: plain floats, cached JSBSim property nodes)."""
         arms, rod, veh = self.arms, self.rod, self.vehicle
         changed = arms.step()
         rod_changed = False
-        if rod.state != RodState.HELD:
+        if rod.state is not _HELD:
             if arms.claw_just_closed and arms.claw_closed(0) and arms.claw_closed(1):
                 rod_changed = self._try_grasp()
         else:
-            closed = self.cfg.arms.claw_closed_rad
-            if arms.claw[0] - closed > _RELEASE_OPEN_RAD or arms.claw[1] - closed > _RELEASE_OPEN_RAD:
+            closed = self._claw_closed_rad
+            claw = arms.claw
+            if claw[0] - closed > _RELEASE_OPEN_RAD or claw[1] - closed > _RELEASE_OPEN_RAD:
                 self._release()
                 rod_changed = True
             elif changed:
                 self._update_held_rod()
-            elif self._rod_P != (0.0, 0.0, 0.0) or self._rod_L != (0.0, 0.0, 0.0):
-                self._rod_P = self._rod_L = (0.0, 0.0, 0.0)  # arms (and rod) at rest in the body
+            elif self._rod_P != _Z3 or self._rod_L != _Z3:
+                self._rod_P = self._rod_L = _Z3  # arms (and rod) at rest in the body
                 rod_changed = True
-        if not (changed or rod_changed):
-            self._Pdot = (0.0, 0.0, 0.0)
-        if changed or rod_changed or self._moment != (0.0, 0.0, 0.0) or self._dJ != (0.0,) * 6:
-            self._apply_reaction_moment(changed or rod_changed)
-        if self.gusts.active:
-            w = self.gusts.step()
-            veh.set_wind_ned_mps(w[1], w[0], -w[2])
-        if self.pulses:
+        geometry_changed = changed or rod_changed
+        dj = self._dJ
+        if geometry_changed or dj is not _Z6 or self._moment != _Z3:
+            # The reaction moment (see the module doc), for [t + dt, t + 2 dt]: JSBSim applies it one step late.
+            m_tot = self._m_body_arms
+            # h at t + 2 dt from the arms' lead state (see DualArm); the rod rides on the public state.
+            sx, sy, sz = arms.S_next
+            px, py, pz = arms.P_next
+            lx, ly, lz = arms.L_next
+            rod_pts = self._rod_pts
+            inv_dt = self._inv_dt
+            if rod_pts is not None:
+                m = rod.mass_kg
+                a0, a1, a2, b0, b1, b2 = rod_pts
+                m_tot += m
+                sx += 0.5 * m * (a0 + b0)
+                sy += 0.5 * m * (a1 + b1)
+                sz += 0.5 * m * (a2 + b2)
+                rp0, rp1, rp2 = self._rod_P
+                rl0, rl1, rl2 = self._rod_L
+                px += rp0
+                py += rp1
+                pz += rp2
+                lx += rl0
+                ly += rl1
+                lz += rl2
+                if geometry_changed:
+                    qx, qy, qz = arms.P  # public momentum, for the CG velocity in truth()
+                    qx += rp0
+                    qy += rp1
+                    qz += rp2
+            elif geometry_changed:
+                qx, qy, qz = arms.P
+            if geometry_changed:
+                pt0, pt1, pt2 = self._P_tot
+                self._Pdot = ((qx - pt0) * inv_dt, (qy - pt1) * inv_dt, (qz - pt2) * inv_dt)
+                self._P_tot = (qx, qy, qz)
+            else:
+                self._Pdot = _Z3
+            # Internal angular momentum about the system CG: sum m s x s' - (S x P) / M (body FLU).
+            inv_m = 1.0 / m_tot
+            h0 = lx - (sy * pz - sz * py) * inv_m
+            h1 = -(ly - (sz * px - sx * pz) * inv_m)  # FRD
+            h2 = -(lz - (sx * py - sy * px) * inv_m)
+            hp0, hp1, hp2 = self._h_prev
+            gp, gq, gr = self._get_pqr
+            w0 = gp()
+            w1 = gq()
+            w2 = gr()
+            d0, d1, d2, d3, d4, d5 = dj
+            # M = -(dh/dt + w x h_prev + dJ/dt w), J symmetric (Jxx, Jyy, Jzz, Jxy, Jxz, Jyz); all FRD.
+            m0 = -((h0 - hp0) * inv_dt + (w1 * hp2 - w2 * hp1) + (d0 * w0 + d3 * w1 + d4 * w2) * inv_dt)
+            m1 = -((h1 - hp1) * inv_dt + (w2 * hp0 - w0 * hp2) + (d3 * w0 + d1 * w1 + d5 * w2) * inv_dt)
+            m2 = -((h2 - hp2) * inv_dt + (w0 * hp1 - w1 * hp0) + (d4 * w0 + d5 * w1 + d2 * w2) * inv_dt)
+            mo = self._moment
+            if m0 != mo[0] or m1 != mo[1] or m2 != mo[2]:
+                sl, sm, sn = self._arms_moment_setters
+                k = _LBFFT_PER_NM
+                sl(m0 * k)
+                sm(m1 * k)
+                sn(m2 * k)
+                self._moment = (m0, m1, m2)
+            self._h_prev = (h0, h1, h2)
+        else:
+            self._Pdot = _Z3
+        if self._gusts_active:
+            i = self._wind_i
+            wn, we, wd = self._wind
+            if i >= len(wn):
+                self._wind = wn, we, wd = self.gusts.step_block_ned(u.FT_PER_M)
+                i = 0
+            sn, se, sd = self._wind_setters
+            sn(wn[i])
+            se(we[i])
+            sd(wd[i])
+            self._wind_i = i + 1
+        if self._has_pulses:
             f = self.pulses.force_enu_n(self.t_us)
             if f != self._pulse_force:
                 veh.set_disturbance_enu_n(f)
                 self._pulse_force = f
         if changed:
-            veh.set_arm_points_xz(arms.xz)
-        veh.run()
+            # veh.set_arm_points_xz(arms.xz), inlined
+            k = u.IN_PER_M
+            (sx0, sz0, sx1, sz1, sx2, sz2, sx3, sz3, sx4, sz4, sx5, sz5, sx6, sz6, sx7, sz7) = self._arm_xz_setters
+            (x0, z0, x1, z1, x2, z2, x3, z3, x4, z4, x5, z5, x6, z6, x7, z7) = arms.xz
+            sx0(-x0 * k)
+            sz0(z0 * k)
+            sx1(-x1 * k)
+            sz1(z1 * k)
+            sx2(-x2 * k)
+            sz2(z2 * k)
+            sx3(-x3 * k)
+            sz3(z3 * k)
+            sx4(-x4 * k)
+            sz4(z4 * k)
+            sx5(-x5 * k)
+            sz5(z5 * k)
+            sx6(-x6 * k)
+            sz6(z6 * k)
+            sx7(-x7 * k)
+            sz7(z7 * k)
+        self._veh_run()
         if self._pending_shift is not None:
             veh.shift_cg_enu(self._pending_shift)
             self._pending_shift = None
         if self._impulse_on:
             veh.set_impulse_enu_n((0.0, 0.0, 0.0), location_flu_m=None)
             self._impulse_on = False
-        if changed or rod_changed:
-            j_new = veh.inertia_frd_kgm2()
-            self._dJ = (0.0,) * 6 if rod_changed else tuple(a - b for a, b in zip(j_new, self._J))
-            self._J = j_new
-        elif self._dJ != (0.0,) * 6:
-            self._dJ = (0.0,) * 6
-        if rod.state == RodState.FALLING:
+        if geometry_changed:
+            # inertia_frd_kgm2(), inlined
+            g0, g1, g2, g3, g4, g5 = self._get_inertia
+            k = _KGM2_PER_SLUGFT2
+            j0, j1, j2, j3, j4, j5 = g0() * k, g1() * k, g2() * k, -g3() * k, -g4() * k, -g5() * k
+            if rod_changed:
+                self._dJ = _Z6
+            else:
+                o = self._J
+                dj = (j0 - o[0], j1 - o[1], j2 - o[2], j3 - o[3], j4 - o[4], j5 - o[5])
+                self._dJ = _Z6 if dj == _Z6 else dj  # zero is always the _Z6 object (identity tests above)
+            self._J = (j0, j1, j2, j3, j4, j5)
+        elif dj is not _Z6:
+            self._dJ = _Z6
+        state = rod.state
+        if state is _FALLING:
             rod.step(self.dt)
-        if rod.state != self._last_rod_state:
-            if rod.state == RodState.RESTING:
+            state = rod.state
+        if state is not self._last_rod_state:
+            if state is _RESTING:
                 self.events.append((self.t_us + self.dt_us, f"rest:{rod.support}"))
-            self._last_rod_state = rod.state
+            self._last_rod_state = state
         self.t_us += self.dt_us
         self._truth_t = -1
-
-    # ------------------------------------------------------ coupling moment
-    def _apply_reaction_moment(self, geometry_changed: bool) -> None:
-        arms = self.arms
-        m_tot = self.body_mass_kg + arms.mass_kg
-        # h at t + 2 dt from the arms' lead state (see DualArm); the rod rides on the public state.
-        sx, sy, sz = arms.S_next
-        px, py, pz = arms.P_next
-        lx, ly, lz = arms.L_next
-        qx, qy, qz = arms.P  # public momentum, for the CG velocity in truth()
-        if self._rod_pts is not None:
-            m = self.rod.mass_kg
-            a, b = self._rod_pts
-            m_tot += m
-            sx += 0.5 * m * (a[0] + b[0])
-            sy += 0.5 * m * (a[1] + b[1])
-            sz += 0.5 * m * (a[2] + b[2])
-            rp, rl = self._rod_P, self._rod_L
-            px += rp[0]
-            py += rp[1]
-            pz += rp[2]
-            lx += rl[0]
-            ly += rl[1]
-            lz += rl[2]
-            qx += rp[0]
-            qy += rp[1]
-            qz += rp[2]
-        if geometry_changed:
-            pt = self._P_tot
-            inv = 1.0 / self.dt
-            self._Pdot = ((qx - pt[0]) * inv, (qy - pt[1]) * inv, (qz - pt[2]) * inv)
-            self._P_tot = (qx, qy, qz)
-        else:
-            self._Pdot = (0.0, 0.0, 0.0)
-        # Internal angular momentum about the system CG: sum m s x s' - (S x P) / M (body FLU).
-        inv_m = 1.0 / m_tot
-        hx = lx - (sy * pz - sz * py) * inv_m
-        hy = ly - (sz * px - sx * pz) * inv_m
-        hz = lz - (sx * py - sy * px) * inv_m
-        h = (hx, -hy, -hz)  # FRD
-        hp = self._h_prev
-        w = self.vehicle.rates_frd_radps()
-        dj = self._dJ
-        inv_dt = 1.0 / self.dt
-        # dJ/dt w with J symmetric: (Jxx, Jyy, Jzz, Jxy, Jxz, Jyz).
-        jw = (
-            (dj[0] * w[0] + dj[3] * w[1] + dj[4] * w[2]) * inv_dt,
-            (dj[3] * w[0] + dj[1] * w[1] + dj[5] * w[2]) * inv_dt,
-            (dj[4] * w[0] + dj[5] * w[1] + dj[2] * w[2]) * inv_dt,
-        )
-        wxh = _cross(w, hp)
-        m_frd = (
-            -((h[0] - hp[0]) * inv_dt + wxh[0] + jw[0]),
-            -((h[1] - hp[1]) * inv_dt + wxh[1] + jw[1]),
-            -((h[2] - hp[2]) * inv_dt + wxh[2] + jw[2]),
-        )
-        if m_frd != self._moment:
-            self.vehicle.set_arms_moment_frd_nm(*m_frd)
-            self._moment = m_frd
-        self._h_prev = h
 
     @property
     def reaction_moment_frd_nm(self) -> tuple[float, float, float]:
@@ -313,17 +391,84 @@ class World:
         return a, b, centre, axis
 
     def _update_held_rod(self) -> None:
-        a, b, _, _ = self._rod_points_body()
-        prev = self._rod_pts if self._rod_pts is not None else (a, b)
-        half = 0.5 * self.rod.mass_kg
-        inv_dt = 1.0 / self.dt
-        va = ((a[0] - prev[0][0]) * inv_dt, (a[1] - prev[0][1]) * inv_dt, (a[2] - prev[0][2]) * inv_dt)
-        vb = ((b[0] - prev[1][0]) * inv_dt, (b[1] - prev[1][1]) * inv_dt, (b[2] - prev[1][2]) * inv_dt)
-        self._rod_P = (half * (va[0] + vb[0]), half * (va[1] + vb[1]), half * (va[2] + vb[2]))
-        la, lb = _cross(a, va), _cross(b, vb)
-        self._rod_L = (half * (la[0] + lb[0]), half * (la[1] + lb[1]), half * (la[2] + lb[2]))
-        self._rod_pts = (a, b)
-        self.vehicle.set_rod_points(half, a, b)
+        """The held rod's points, momentum and angular momentum relative to the body (public arm state).
+
+        Hot path: the arithmetic of Rod.held_pose_body (pair_frame) and of _rod_points_body,
+        inlined, and the vehicle's rod point setters called directly (weights: see set_rod_points_flat)."""
+        cxz = self.arms.claw_xz  # == claw_point_flu(0/1) x, z of the public state, from the mass model
+        xr, zr, xl, zl = cxz
+        yr, yl = self._mounts_y
+        rod = self.rod
+        sqrt = math.sqrt
+        # pair_frame(claw_right, claw_left)
+        o0 = 0.5 * (xr + xl)
+        o1 = 0.5 * (yr + yl)
+        o2 = 0.5 * (zr + zl)
+        d0 = xl - xr
+        d1 = yl - yr
+        d2 = zl - zr
+        n = sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        e10 = d0 / n
+        e11 = d1 / n
+        e12 = d2 / n
+        x0 = 1.0 - e10 * e10
+        x1 = -e10 * e11
+        x2 = -e10 * e12
+        n = sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        e20 = x0 / n
+        e21 = x1 / n
+        e22 = x2 / n
+        e30 = e11 * e22 - e12 * e21
+        e31 = e12 * e20 - e10 * e22
+        e32 = e10 * e21 - e11 * e20
+        # held_pose_body, then centre -+ d axis
+        c0, c1, c2 = rod._held_c
+        h0, h1, h2 = rod._held_a
+        d = rod.inertia_half_span_m
+        cx = o0 + c0 * e10 + c1 * e20 + c2 * e30
+        cy = o1 + c0 * e11 + c1 * e21 + c2 * e31
+        cz = o2 + c0 * e12 + c1 * e22 + c2 * e32
+        ux = d * (h0 * e10 + h1 * e20 + h2 * e30)
+        uy = d * (h0 * e11 + h1 * e21 + h2 * e31)
+        uz = d * (h0 * e12 + h1 * e22 + h2 * e32)
+        a0 = cx - ux
+        a1 = cy - uy
+        a2 = cz - uz
+        b0 = cx + ux
+        b1 = cy + uy
+        b2 = cz + uz
+        prev = self._rod_pts
+        half = 0.5 * rod.mass_kg
+        if prev is None:
+            va0 = va1 = va2 = vb0 = vb1 = vb2 = 0.0
+        else:
+            inv_dt = self._inv_dt
+            p0, p1, p2, p3, p4, p5 = prev
+            va0 = (a0 - p0) * inv_dt
+            va1 = (a1 - p1) * inv_dt
+            va2 = (a2 - p2) * inv_dt
+            vb0 = (b0 - p3) * inv_dt
+            vb1 = (b1 - p4) * inv_dt
+            vb2 = (b2 - p5) * inv_dt
+        self._rod_P = (half * (va0 + vb0), half * (va1 + vb1), half * (va2 + vb2))
+        self._rod_L = (
+            half * ((a1 * va2 - a2 * va1) + (b1 * vb2 - b2 * vb1)),
+            half * ((a2 * va0 - a0 * va2) + (b2 * vb0 - b0 * vb2)),
+            half * ((a0 * va1 - a1 * va0) + (b0 * vb1 - b1 * vb0)),
+        )
+        self._rod_pts = (a0, a1, a2, b0, b1, b2)
+        veh = self.vehicle
+        if half * u.LB_PER_KG != veh._rod_weight_lb:
+            veh.set_rod_points_flat(half, a0, a1, a2, b0, b1, b2)
+        else:  # set_rod_points_flat without the unchanged weights
+            k = u.IN_PER_M
+            sx0, sy0, sz0, sx1, sy1, sz1 = veh._rod_pos_setters
+            sx0(-a0 * k)
+            sy0(-a1 * k)
+            sz0(a2 * k)
+            sx1(-b0 * k)
+            sy1(-b1 * k)
+            sz1(b2 * k)
 
     def _body_pose_enu(self):
         """(p_body ENU, q_enu_flu, v_body ENU, w FLU) at the current state."""
@@ -399,48 +544,101 @@ class World:
 
     # ---------------------------------------------------------------- truth
     def truth(self) -> VehicleTruth:
-        """Body reference point (not the CG) in NED/FRD, at the current t_us."""
+        """Body reference point (not the CG) in NED/FRD, at the current t_us (computed once per step)."""
         if self._truth_t == self.t_us and self._truth is not None:
             return self._truth
         v = self.vehicle
-        c = frames.enu_to_ned(v.cg_enu_m())
-        if not (math.isfinite(c[0]) and math.isfinite(c[1]) and math.isfinite(c[2])):
+        # Everything below is the composition of the JsbsimVehicle getters, jsbsim_units and
+        # uam.frames helpers it replaces, inlined with the same operations in the same order.
+        ex, ey, ez = v._ecef
+        mft = _M_PER_FT
+        x_ft = ex()
+        c0 = ez() * mft  # enu_to_ned(ecef_ft_to_enu_m(...))
+        c1 = ey() * mft
+        c2 = -((x_ft - v.ground_radius_ft) * mft)
+        isfinite = math.isfinite
+        if not (isfinite(c0) and isfinite(c1) and isfinite(c2)):
             raise SimulationDiverged(f"non-finite vehicle position at t = {self.t_us * 1e-6:.3f} s")
-        q = v.q_ned_frd()
-        r = u.flu_to_frd(v.cg_flu_m())
-        m = v.mass_kg()
-        p_tot = self._P_tot
-        rd = u.flu_to_frd((p_tot[0] / m, p_tot[1] / m, p_tot[2] / m))
-        pd = self._Pdot
-        rdd = u.flu_to_frd((pd[0] / m, pd[1] / m, pd[2] / m))
-        w = v.rates_frd_radps()
-        wd = v.rate_derivs_frd_radps2()
-        rr = frames.quat_rotate(q, r)
-        pos = (c[0] - rr[0], c[1] - rr[1], c[2] - rr[2])
-        wxr = _cross(w, r)
-        rel_v = frames.quat_rotate(q, (wxr[0] + rd[0], wxr[1] + rd[1], wxr[2] + rd[2]))
-        vc = v.cg_vel_ned_mps()
-        vel = (vc[0] - rel_v[0], vc[1] - rel_v[1], vc[2] - rel_v[2])
-        f = v.force_frd_n()
-        a1 = _cross(wd, r)
-        a2 = _cross(w, wxr)
-        a3 = _cross(w, rd)
-        sf = tuple(f[i] / m - (a1[i] + a2[i] + 2.0 * a3[i] + rdd[i]) for i in range(3))
-        self._specific_force = sf
-        acc_b = frames.quat_rotate(q, sf)
-        g = v.gravity_mps2()
-        acc = (acc_b[0], acc_b[1], acc_b[2] + g)
-        self._truth = VehicleTruth(
-            t_us=self.t_us,
-            pos_ned_m=pos,
-            vel_ned_mps=vel,
-            q_ned_frd=q,
-            body_rate_frd_radps=w,
-            accel_ned_mps2=acc,
-            on_ground=v.on_ground(),
+        # q_ned_frd(): frames.euler_zyx_to_quat(phi, theta, psi)
+        gphi, gtheta, gpsi = v._euler
+        hr, hp, hy = 0.5 * gphi(), 0.5 * gtheta(), 0.5 * gpsi()
+        cos, sin = math.cos, math.sin
+        cr, sr = cos(hr), sin(hr)
+        cp, sp = cos(hp), sin(hp)
+        cy, sy = cos(hy), sin(hy)
+        qw = cr * cp * cy + sr * sp * sy
+        qx = sr * cp * cy - cr * sp * sy
+        qy = cr * sp * cy + sr * cp * sy
+        qz = cr * cp * sy - sr * sp * cy
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)  # frames.quat_normalize
+        if not isfinite(n) or n < 1e-12:
+            raise ValueError(f"cannot normalize quaternion {(qw, qx, qy, qz)!r}")
+        n = 1.0 / n if qw >= 0.0 else -1.0 / n
+        qw, qx, qy, qz = qw * n, qx * n, qy * n, qz * n
+        # r = flu_to_frd(cg_flu_m()): the CG offset, body FRD
+        gx, gy, gz = v._cg
+        min_ = _M_PER_IN
+        r0 = -gx() * min_
+        r1 = gy() * min_
+        r2 = -(gz() * min_)
+        m = v._mass() * _KG_PER_SLUG
+        pt0, pt1, pt2 = self._P_tot
+        rd0 = pt0 / m
+        rd1 = -(pt1 / m)
+        rd2 = -(pt2 / m)
+        pd0, pd1, pd2 = self._Pdot
+        rdd0 = pd0 / m
+        rdd1 = -(pd1 / m)
+        rdd2 = -(pd2 / m)
+        gp, gq, gr = v._pqr
+        w0, w1, w2 = gp(), gq(), gr()
+        gp, gq, gr = v._pqr_dot
+        wd0, wd1, wd2 = gp(), gq(), gr()
+        # pos = c - R(q) r   (frames.quat_rotate)
+        tx = 2.0 * (qy * r2 - qz * r1)
+        ty = 2.0 * (qz * r0 - qx * r2)
+        tz = 2.0 * (qx * r1 - qy * r0)
+        pos = (
+            c0 - (r0 + qw * tx + (qy * tz - qz * ty)),
+            c1 - (r1 + qw * ty + (qz * tx - qx * tz)),
+            c2 - (r2 + qw * tz + (qx * ty - qy * tx)),
         )
-        self._truth_t = self.t_us
-        return self._truth
+        # vel = v_cg - R(q) (w x r + r')
+        wxr0 = w1 * r2 - w2 * r1
+        wxr1 = w2 * r0 - w0 * r2
+        wxr2 = w0 * r1 - w1 * r0
+        ux = wxr0 + rd0
+        uy = wxr1 + rd1
+        uz = wxr2 + rd2
+        tx = 2.0 * (qy * uz - qz * uy)
+        ty = 2.0 * (qz * ux - qx * uz)
+        tz = 2.0 * (qx * uy - qy * ux)
+        gn, ge, gd = v._vel
+        vel = (
+            gn() * mft - (ux + qw * tx + (qy * tz - qz * ty)),
+            ge() * mft - (uy + qw * ty + (qz * tx - qx * tz)),
+            gd() * mft - (uz + qw * tz + (qx * ty - qy * tx)),
+        )
+        # Specific force at the reference point: f/m - (w' x r + w x (w x r) + 2 w x r' + r'')
+        fx, fy, fz = v._fb
+        kf = _N_PER_LBF
+        sf0 = fx() * kf / m - ((wd1 * r2 - wd2 * r1) + (w1 * wxr2 - w2 * wxr1) + 2.0 * (w1 * rd2 - w2 * rd1) + rdd0)
+        sf1 = fy() * kf / m - ((wd2 * r0 - wd0 * r2) + (w2 * wxr0 - w0 * wxr2) + 2.0 * (w2 * rd0 - w0 * rd2) + rdd1)
+        sf2 = fz() * kf / m - ((wd0 * r1 - wd1 * r0) + (w0 * wxr1 - w1 * wxr0) + 2.0 * (w0 * rd1 - w1 * rd0) + rdd2)
+        self._specific_force = (sf0, sf1, sf2)
+        tx = 2.0 * (qy * sf2 - qz * sf1)
+        ty = 2.0 * (qz * sf0 - qx * sf2)
+        tz = 2.0 * (qx * sf1 - qy * sf0)
+        acc = (
+            sf0 + qw * tx + (qy * tz - qz * ty),
+            sf1 + qw * ty + (qz * tx - qx * tz),
+            sf2 + qw * tz + (qx * ty - qy * tx) + v._g() * mft,
+        )
+        t_us = self.t_us
+        # Positional (t_us, pos, vel, q, body rate, accel, on_ground): cheaper than keywords.
+        tr = self._truth = VehicleTruth(t_us, pos, vel, (qw, qx, qy, qz), (w0, w1, w2), acc, v._wow() > 0.5)
+        self._truth_t = t_us
+        return tr
 
     def specific_force_frd_mps2(self) -> tuple[float, float, float]:
         """What an ideal accelerometer at the body reference point reads (call after truth())."""

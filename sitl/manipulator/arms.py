@@ -69,6 +69,29 @@ class DualArm:
         self.stall = (cfg.shoulder_pitch.stall_torque_nm, cfg.elbow_pitch.stall_torque_nm, cfg.elbow_roll.stall_torque_nm)
         self.j_roll = (ml3 + cfg.claw.mass_kg) * _ROLL_GYRATION_RADIUS_M**2
         self.profile_accel = cfg.max_joint_accel_radps2 if cfg.max_joint_accel_radps2 > 0.0 else math.inf
+        # Hot-path constants, each the exact sub-expression of _accel_limits / _mass_model it replaces
+        # (same operations in the same order: the fast path is bit-identical to the readable one).
+        st = self.stall
+        self._lim_consts = (
+            self.JA + self.mB * self.l1 * self.l1,  # shoulder inertia = this + (next) * cos q2 + JB
+            2.0 * self.l1 * self.muB,
+            self.JB,
+            self.muA + self.mB * self.l1,
+            self.muB,
+            self.g,
+            st[0],
+            0.1 * st[0],
+            st[1],
+            0.1 * st[1],
+            self.profile_accel,
+            min(self.profile_accel, st[2] / self.j_roll),  # the roll limit does not depend on q
+        )
+        sy = 0.0
+        for m in self.mounts:
+            sy += self.m_arm * m[1]
+        sides = tuple((m[0], m[1], m[2], self.m_arm * m[0], self.m_arm * m[2]) for m in self.mounts)
+        self._mm_consts = (self.l1, self.muA, self.JA, self.mB, self.muB, self.JB, self.lAm, self.lAp, self.lBm,
+                           self.lBp, self.l_claw, self.muA + self.mB * self.l1, sy, *sides)
         self.qmin = tuple(cfg.joint_min_rad) * 2
         self.qmax = tuple(cfg.joint_max_rad) * 2
         q0 = tuple(float(v) for v in cfg.initial_joint_pos_rad)
@@ -89,6 +112,8 @@ class DualArm:
         self.claw_opening = [False, False]
         # Mass model outputs (body FLU), valid after update_mass_model().
         self.xz = [0.0] * 16  # 8 point masses: x, z
+        self.claw_xz = [0.0] * 4  # claw points (end effectors), right x, z, left x, z (y = mount y)
+        self._claw_xz_next = [0.0] * 4
         self.S = [0.0, 0.0, 0.0]  # first moment of both arms about the body origin (kg m)
         self.P = [0.0, 0.0, 0.0]  # their linear momentum relative to the body (kg m/s)
         self.L = [0.0, 0.0, 0.0]  # their angular momentum relative to the body, about its origin
@@ -99,7 +124,7 @@ class DualArm:
         self.moving = True
         self._public_stale = False
         self.update_mass_model()
-        self._mass_model(self._q, self._v, self._xz_next, self.S_next, self.P_next, self.L_next)
+        self._mass_model(self._q, self._v, self._xz_next, self.S_next, self.P_next, self.L_next, self._claw_xz_next)
 
     # ------------------------------------------------------------ commands
     def command_arm(self, side: int, joint_pos_rad, max_vel_radps: float = 0.0) -> bool:
@@ -108,15 +133,17 @@ class DualArm:
         vmax = self.cfg.max_joint_speed_radps
         if max_vel_radps > 0.0:
             vmax = min(vmax, max_vel_radps)
-        for k in range(3):
-            i = 3 * side + k
+        qmin, qmax, target, vlim = self.qmin, self.qmax, self.target, self.vlim
+        i = 3 * side
+        for k in (0, 1, 2):
             q = float(joint_pos_rad[k])
-            if q < self.qmin[i]:
-                q, clamped = self.qmin[i], True
-            elif q > self.qmax[i]:
-                q, clamped = self.qmax[i], True
-            self.target[i] = q
-            self.vlim[i] = vmax
+            if q < qmin[i]:
+                q, clamped = qmin[i], True
+            elif q > qmax[i]:
+                q, clamped = qmax[i], True
+            target[i] = q
+            vlim[i] = vmax
+            i += 1
         self.moving = True
         return clamped
 
@@ -135,58 +162,151 @@ class DualArm:
         """Advance one physics step: public state <- lead, lead servos one step on.
 
         Returns True if the public geometry changed or the lead moved (then the point masses
-        and the reaction moment need updating)."""
+        and the reaction moment need updating).
+
+        Hot path: _accel_limits and _servo_step inlined (same arithmetic, same order)."""
         dt = self.dt
         changed = self._public_stale
         if changed:
-            # The lead moved last step: it becomes the public state (swap, no copying of lists).
-            self.q, self._q = self._q, self.q
-            self.v, self._v = self._v, self.v
-            self._q[:] = self.q
-            self._v[:] = self.v
+            # The lead moved last step: it becomes the public state (q, v copied, the lead goes on
+            # from there; the mass model lists swapped, the lead's are rewritten before use).
+            self.q[:] = self._q
+            self.v[:] = self._v
             self.xz, self._xz_next = self._xz_next, self.xz
             self.S, self.S_next = self.S_next, self.S
             self.P, self.P_next = self.P_next, self.P
             self.L, self.L_next = self.L_next, self.L
+            self.claw_xz, self._claw_xz_next = self._claw_xz_next, self.claw_xz
         q, v, tgt = self._q, self._v, self.target
         moving = False
         if self.moving:
-            for side in (0, 1):
-                b = 3 * side
-                limits = None
-                for k in range(3):
-                    i = b + k
-                    if q[i] == tgt[i] and v[i] == 0.0:
-                        continue
-                    if limits is None:
-                        limits = self._accel_limits(q, side)  # once per arm and step
-                    q[i], v[i] = _servo_step(q[i], v[i], tgt[i], self.vlim[i], limits[k], dt)
-                    moving = True
+            vlim = self.vlim
+            sqrt = math.sqrt
+            c0, ck, cjb, k1, mub, g, st0, st0m, st1, st1m, pa, lim2 = self._lim_consts
+            for b, b1, b2 in ((0, 1, 2), (3, 4, 5)):
+                q0, q1, q2 = q[b], q[b1], q[b2]
+                v0, v1, v2 = v[b], v[b1], v[b2]
+                t0, t1, t2 = tgt[b], tgt[b1], tgt[b2]
+                if q0 == t0 and v0 == 0.0 and q1 == t1 and v1 == 0.0 and q2 == t2 and v2 == 0.0:
+                    continue  # this arm is at rest on its target
+                # _accel_limits(q, side), inlined: min(pa, max(a, b) / J) with the builtins' ties and NaNs
+                s2 = math.sin(q0 + q1)
+                inertia_sh = c0 + ck * math.cos(q1) + cjb
+                load_sh = g * abs(k1 * math.sin(q0) + mub * s2)
+                load_el = g * abs(mub * s2)
+                x = st0 - load_sh
+                x = (x if x > st0m else st0m) / inertia_sh  # noqa: FURB136 (no builtin call, same NaN rule)
+                lim0 = x if x < pa else pa  # noqa: FURB136
+                x = st1 - load_el
+                x = (x if x > st1m else st1m) / cjb  # noqa: FURB136
+                lim1 = x if x < pa else pa  # noqa: FURB136
+                # _servo_step per joint, inlined (shoulder, elbow, roll)
+                if q0 != t0 or v0 != 0.0:
+                    e = t0 - q0
+                    ae = -e if e < 0.0 else e  # abs(e)
+                    dv_max = lim0 * dt
+                    if ae <= dv_max * dt and -dv_max <= v0 <= dv_max:
+                        q0 = t0
+                        v0 = 0.0
+                    else:
+                        vd = vlim[b]
+                        x = sqrt(2.0 * lim0 * ae)
+                        if x < vd:  # noqa: PLR1730 (min() semantics, without the call)
+                            vd = x
+                        x = ae / dt
+                        if x < vd:  # noqa: PLR1730 (min() semantics, without the call)
+                            vd = x
+                        if e < 0.0:
+                            vd = -vd
+                        dv = vd - v0
+                        if dv > dv_max:
+                            dv = dv_max
+                        elif dv < -dv_max:
+                            dv = -dv_max
+                        v0 += dv
+                        q0 = q0 + v0 * dt
+                if q1 != t1 or v1 != 0.0:
+                    e = t1 - q1
+                    ae = -e if e < 0.0 else e  # abs(e)
+                    dv_max = lim1 * dt
+                    if ae <= dv_max * dt and -dv_max <= v1 <= dv_max:
+                        q1 = t1
+                        v1 = 0.0
+                    else:
+                        vd = vlim[b1]
+                        x = sqrt(2.0 * lim1 * ae)
+                        if x < vd:  # noqa: PLR1730 (min() semantics, without the call)
+                            vd = x
+                        x = ae / dt
+                        if x < vd:  # noqa: PLR1730 (min() semantics, without the call)
+                            vd = x
+                        if e < 0.0:
+                            vd = -vd
+                        dv = vd - v1
+                        if dv > dv_max:
+                            dv = dv_max
+                        elif dv < -dv_max:
+                            dv = -dv_max
+                        v1 += dv
+                        q1 = q1 + v1 * dt
+                if q2 != t2 or v2 != 0.0:
+                    e = t2 - q2
+                    ae = -e if e < 0.0 else e  # abs(e)
+                    dv_max = lim2 * dt
+                    if ae <= dv_max * dt and -dv_max <= v2 <= dv_max:
+                        q2 = t2
+                        v2 = 0.0
+                    else:
+                        vd = vlim[b2]
+                        x = sqrt(2.0 * lim2 * ae)
+                        if x < vd:  # noqa: PLR1730 (min() semantics, without the call)
+                            vd = x
+                        x = ae / dt
+                        if x < vd:  # noqa: PLR1730 (min() semantics, without the call)
+                            vd = x
+                        if e < 0.0:
+                            vd = -vd
+                        dv = vd - v2
+                        if dv > dv_max:
+                            dv = dv_max
+                        elif dv < -dv_max:
+                            dv = -dv_max
+                        v2 += dv
+                        q2 = q2 + v2 * dt
+                q[b], q[b1], q[b2] = q0, q1, q2
+                v[b], v[b1], v[b2] = v0, v1, v2
+                moving = True
         if moving:
-            self._mass_model(q, v, self._xz_next, self.S_next, self.P_next, self.L_next)
+            self._mass_model(q, v, self._xz_next, self.S_next, self.P_next, self.L_next, self._claw_xz_next)
         elif changed:
             # Lead at rest: its mass model equals the (new) public one.
             self._xz_next[:] = self.xz
             self.S_next[:] = self.S
             self.P_next[:] = self.P
             self.L_next[:] = self.L
+            self._claw_xz_next[:] = self.claw_xz
         self._public_stale = moving
-        self.moving = moving or any(q[i] != tgt[i] for i in range(6))
+        self.moving = moving or q != tgt
         # Claws: rate limited; closing does not move mass (claw mass sits at the end point).
         self.claw_just_closed = False
-        for side in (0, 1):
-            c, ct = self.claw[side], self.claw_target[side]
-            if c != ct:
-                was_closed = self.claw_closed(side)
-                step = self.cfg.claw_speed_radps * dt
-                e = ct - c
-                c = ct if abs(e) <= step else c + math.copysign(step, e)
-                self.claw_v[side] = (c - self.claw[side]) / dt
-                self.claw[side] = c
-                if not was_closed and self.claw_closed(side):
-                    self.claw_just_closed = True
-            else:
-                self.claw_v[side] = 0.0
+        claw, claw_target = self.claw, self.claw_target
+        if claw[0] != claw_target[0] or claw[1] != claw_target[1]:
+            for side in (0, 1):
+                c, ct = claw[side], claw_target[side]
+                if c != ct:
+                    was_closed = self.claw_closed(side)
+                    step = self.cfg.claw_speed_radps * dt
+                    e = ct - c
+                    c = ct if abs(e) <= step else c + math.copysign(step, e)
+                    self.claw_v[side] = (c - claw[side]) / dt
+                    claw[side] = c
+                    if not was_closed and self.claw_closed(side):
+                        self.claw_just_closed = True
+                else:
+                    self.claw_v[side] = 0.0
+        else:
+            cv = self.claw_v
+            cv[0] = cv[1] = 0.0
         return changed or moving
 
     def _accel_limits(self, q: list[float], side: int) -> tuple[float, float, float]:
@@ -210,54 +330,98 @@ class DualArm:
         """Recompute the public mass model from the public q, v (checks and tests)."""
         self._mass_model(self.q, self.v, self.xz, self.S, self.P, self.L)
 
-    def _mass_model(self, q, v, xz, S, P, L) -> None:
-        """Point-mass positions, first moment, momentum and angular momentum of both arms (body FLU)."""
-        l1, mA, muA, JA, mB, muB, JB = self.l1, self.mA, self.muA, self.JA, self.mB, self.muB, self.JB
-        lAm, lAp, lBm, lBp = self.lAm, self.lAp, self.lBm, self.lBp
-        m_arm = self.m_arm
-        k1 = muA + mB * l1
-        Sx = Sy = Sz = Px = Pz = Lx = Ly = Lz = 0.0
-        for side in (0, 1):
-            mx, my, mz = self.mounts[side]
-            b = 3 * side
-            q1 = q[b]
-            phi2 = q1 + q[b + 1]
-            s1, c1 = math.sin(q1), math.cos(q1)
-            s2, c2 = math.sin(phi2), math.cos(phi2)
-            w1 = v[b]
-            w2 = w1 + v[b + 1]
-            ex = mx + l1 * s1
-            ez = mz - l1 * c1
-            j = 8 * side
-            xz[j] = mx + lAm * s1
-            xz[j + 1] = mz - lAm * c1
-            xz[j + 2] = mx + lAp * s1
-            xz[j + 3] = mz - lAp * c1
-            xz[j + 4] = ex + lBm * s2
-            xz[j + 5] = ez - lBm * c2
-            xz[j + 6] = ex + lBp * s2
-            xz[j + 7] = ez - lBp * c2
-            Sx += m_arm * mx + k1 * s1 + muB * s2
-            Sy += m_arm * my
-            Sz += m_arm * mz - k1 * c1 - muB * c2
-            # d/dt of the unit axis u = (sin, 0, -cos) is w (cos, 0, sin).
-            edx = l1 * w1 * c1
-            edz = l1 * w1 * s1
-            px = muA * w1 * c1 + mB * edx + muB * w2 * c2
-            pz = muA * w1 * s1 + mB * edz + muB * w2 * s2
-            Px += px
-            Pz += pz
-            # y component of sum m p x p_dot, segment by segment (closed forms, see module doc).
-            Ly += (
-                w1 * (muA * (mz * c1 - mx * s1) - JA)
-                + mB * (ez * edx - ex * edz)
-                + muB * (w2 * (ez * c2 - ex * s2) - c2 * edx - s2 * edz)
-                - JB * w2
-            )
-            # Every point of this arm has y = my and y_dot = 0.
-            Lx += my * pz
-            Lz -= my * px
-        S[0], S[1], S[2] = Sx, Sy, Sz
+    def _mass_model(self, q, v, xz, S, P, L, claw_xz=None) -> None:
+        """Point-mass positions, first moment, momentum and angular momentum of both arms (body FLU);
+        also the claw points (x, z per arm) into ``claw_xz`` (default: the public ``claw_xz``).
+
+        Hot path: both arms written out (constant indices); the sums as the loop over both arms had them (up to the sign of a zero)."""
+        if claw_xz is None:
+            claw_xz = self.claw_xz
+        l1, muA, JA, mB, muB, JB, lAm, lAp, lBm, lBp, lc, k1, sy, side0, side1 = self._mm_consts
+        sin, cos = math.sin, math.cos
+        # arm 0 (right)
+        mx, my, mz, smx, smz = side0
+        q1 = q[0]
+        phi2 = q1 + q[1]
+        s1 = sin(q1)
+        c1 = cos(q1)
+        s2 = sin(phi2)
+        c2 = cos(phi2)
+        w1 = v[0]
+        w2 = w1 + v[1]
+        ex = mx + l1 * s1
+        ez = mz - l1 * c1
+        xz[0] = mx + lAm * s1
+        xz[1] = mz - lAm * c1
+        xz[2] = mx + lAp * s1
+        xz[3] = mz - lAp * c1
+        xz[4] = ex + lBm * s2
+        xz[5] = ez - lBm * c2
+        xz[6] = ex + lBp * s2
+        xz[7] = ez - lBp * c2
+        claw_xz[0] = ex + lc * s2
+        claw_xz[1] = ez - lc * c2
+        Sx = (smx + k1 * s1 + muB * s2)
+        Sz = (smz - k1 * c1 - muB * c2)
+        # d/dt of the unit axis u = (sin, 0, -cos) is w (cos, 0, sin).
+        edx = l1 * w1 * c1
+        edz = l1 * w1 * s1
+        px = muA * w1 * c1 + mB * edx + muB * w2 * c2
+        pz = muA * w1 * s1 + mB * edz + muB * w2 * s2
+        Px = px
+        Pz = pz
+        # y component of sum m p x p_dot, segment by segment (closed forms, see module doc).
+        Ly = (
+            w1 * (muA * (mz * c1 - mx * s1) - JA)
+            + mB * (ez * edx - ex * edz)
+            + muB * (w2 * (ez * c2 - ex * s2) - c2 * edx - s2 * edz)
+            - JB * w2
+        )
+        # Every point of this arm has y = my and y_dot = 0.
+        Lx = my * pz
+        Lz = -(my * px)
+        # arm 1 (left)
+        mx, my, mz, smx, smz = side1
+        q1 = q[3]
+        phi2 = q1 + q[4]
+        s1 = sin(q1)
+        c1 = cos(q1)
+        s2 = sin(phi2)
+        c2 = cos(phi2)
+        w1 = v[3]
+        w2 = w1 + v[4]
+        ex = mx + l1 * s1
+        ez = mz - l1 * c1
+        xz[8] = mx + lAm * s1
+        xz[9] = mz - lAm * c1
+        xz[10] = mx + lAp * s1
+        xz[11] = mz - lAp * c1
+        xz[12] = ex + lBm * s2
+        xz[13] = ez - lBm * c2
+        xz[14] = ex + lBp * s2
+        xz[15] = ez - lBp * c2
+        claw_xz[2] = ex + lc * s2
+        claw_xz[3] = ez - lc * c2
+        Sx += (smx + k1 * s1 + muB * s2)
+        Sz += (smz - k1 * c1 - muB * c2)
+        # d/dt of the unit axis u = (sin, 0, -cos) is w (cos, 0, sin).
+        edx = l1 * w1 * c1
+        edz = l1 * w1 * s1
+        px = muA * w1 * c1 + mB * edx + muB * w2 * c2
+        pz = muA * w1 * s1 + mB * edz + muB * w2 * s2
+        Px += px
+        Pz += pz
+        # y component of sum m p x p_dot, segment by segment (closed forms, see module doc).
+        Ly += (
+            w1 * (muA * (mz * c1 - mx * s1) - JA)
+            + mB * (ez * edx - ex * edz)
+            + muB * (w2 * (ez * c2 - ex * s2) - c2 * edx - s2 * edz)
+            - JB * w2
+        )
+        # Every point of this arm has y = my and y_dot = 0.
+        Lx += my * pz
+        Lz -= my * px
+        S[0], S[1], S[2] = Sx, sy, Sz
         P[0], P[1], P[2] = Px, 0.0, Pz
         L[0], L[1], L[2] = Lx, Ly, Lz
 

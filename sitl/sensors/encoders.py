@@ -24,18 +24,22 @@ class JointEncoders:
         return round(v / VELOCITY_UNIT_RADPS) * VELOCITY_UNIT_RADPS
 
     def measure(self, t_us: int, arms: DualArm) -> JointState:
-        qp, qv = self.quantize_pos, self.quantize_vel
-        q, v = arms.q, arms.v
-
-        def arm(side: int) -> ArmJointState:
-            b = 3 * side
-            return ArmJointState(
-                joint_pos_rad=(qp(q[b]), qp(q[b + 1]), qp(q[b + 2])),
-                joint_vel_radps=(qv(v[b]), qv(v[b + 1]), qv(v[b + 2])),
-                claw_pos_rad=qp(arms.claw[side]),
-                claw_vel_radps=qv(arms.claw_v[side]),
-            )
-
+        # quantize_pos / quantize_vel, inlined
+        tick = self.rad_per_tick
+        vu = VELOCITY_UNIT_RADPS
+        q, v, claw, claw_v = arms.q, arms.v, arms.claw, arms.claw_v
+        right = ArmJointState(
+            joint_pos_rad=(round(q[0] / tick) * tick, round(q[1] / tick) * tick, round(q[2] / tick) * tick),
+            joint_vel_radps=(round(v[0] / vu) * vu, round(v[1] / vu) * vu, round(v[2] / vu) * vu),
+            claw_pos_rad=round(claw[0] / tick) * tick,
+            claw_vel_radps=round(claw_v[0] / vu) * vu,
+        )
+        left = ArmJointState(
+            joint_pos_rad=(round(q[3] / tick) * tick, round(q[4] / tick) * tick, round(q[5] / tick) * tick),
+            joint_vel_radps=(round(v[3] / vu) * vu, round(v[4] / vu) * vu, round(v[5] / vu) * vu),
+            claw_pos_rad=round(claw[1] / tick) * tick,
+            claw_vel_radps=round(claw_v[1] / vu) * vu,
+        )
         seq = self.seq
         self.seq += 1
-        return JointState(t_us=t_us, seq=seq, right=arm(0), left=arm(1))
+        return JointState(t_us=t_us, seq=seq, right=right, left=left)

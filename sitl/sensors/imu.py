@@ -25,15 +25,15 @@ class ImuSensor:
         self._a = NormalBlocks(stream(sc.seed, "imu.accel_noise"), 3)
 
     def measure(self, t_us: int, specific_force_frd, rate_frd) -> ImuSample:
-        ng, na = self._g.next(), self._a.next()
+        ng0, ng1, ng2 = self._g.next()
+        na0, na1, na2 = self._a.next()
         sg, sa = self.gyro_noise, self.accel_noise
-        gb, ab = self.gyro_bias, self.accel_bias
+        gb0, gb1, gb2 = self.gyro_bias
+        ab0, ab1, ab2 = self.accel_bias
+        f0, f1, f2 = specific_force_frd
+        w0, w1, w2 = rate_frd
         return ImuSample(
-            t_us=t_us,
-            accel_frd_mps2=(
-                specific_force_frd[0] + ab[0] + sa * na[0],
-                specific_force_frd[1] + ab[1] + sa * na[1],
-                specific_force_frd[2] + ab[2] + sa * na[2],
-            ),
-            gyro_frd_radps=(rate_frd[0] + gb[0] + sg * ng[0], rate_frd[1] + gb[1] + sg * ng[1], rate_frd[2] + gb[2] + sg * ng[2]),
+            t_us,
+            (f0 + ab0 + sa * na0, f1 + ab1 + sa * na1, f2 + ab2 + sa * na2),
+            (w0 + gb0 + sg * ng0, w1 + gb1 + sg * ng1, w2 + gb2 + sg * ng2),
         )

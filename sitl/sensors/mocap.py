@@ -22,6 +22,8 @@ from uam import frames
 from uam.config.scenario import ScenarioConfig
 
 _NAN3 = (math.nan, math.nan, math.nan)
+_Q_NED_ENU = frames.Q_NED_ENU
+_Q_FLU_FRD = frames.Q_FLU_FRD
 
 
 class MocapSensor:
@@ -47,19 +49,36 @@ class MocapSensor:
             self.dropouts += 1
             return MocapSample(t_us=truth.t_us, seq=seq, pos_enu_m=_NAN3, vel_enu_mps=_NAN3,
                                q_enu_flu_wxyz=(math.nan,) * 4, valid=False, residual_m=math.nan)
-        p = frames.ned_to_enu(truth.pos_ned_m)
-        v = frames.ned_to_enu(truth.vel_ned_mps)
-        q = frames.q_ned_frd_to_q_enu_flu(truth.q_ned_frd)
+        # frames.ned_to_enu, q_ned_frd_to_q_enu_flu, quat_from_axis_angle, quat_multiply and
+        # quat_normalize, inlined with the same arithmetic (per sample at the mocap rate).
+        pn, pe, pd = truth.pos_ned_m
+        vn, ve, vd = truth.vel_ned_mps
         s = self.noise_m
-        pos = (p[0] + s * n_p[0], p[1] + s * n_p[1], p[2] + s * n_p[2])
+        np0, np1, np2 = n_p
+        pos = (pe + s * np0, pn + s * np1, -pd + s * np2)
         sv = self.vel_noise_mps
-        vel = (v[0] + sv * n_v[0], v[1] + sv * n_v[1], v[2] + sv * n_v[2])
+        vel = (ve + sv * n_v[0], vn + sv * n_v[1], -vd + sv * n_v[2])
+        # Q_NED_ENU (x) q_ned_frd (x) Q_FLU_FRD, then normalized
+        aw, ax, ay, az = _Q_NED_ENU
+        bw, bx, by, bz = truth.q_ned_frd
+        qw = aw * bw - ax * bx - ay * by - az * bz
+        qx = aw * bx + ax * bw + ay * bz - az * by
+        qy = aw * by - ax * bz + ay * bw + az * bx
+        qz = aw * bz + ax * by - ay * bx + az * bw
+        bw, bx, by, bz = _Q_FLU_FRD
+        q = (
+            qw * bw - qx * bx - qy * by - qz * bz,
+            qw * bx + qx * bw + qy * bz - qz * by,
+            qw * by - qx * bz + qy * bw + qz * bx,
+            qw * bz + qx * by - qy * bx + qz * bw,
+        )
+        q = frames.quat_normalize(q)
         a = self.angle_noise_rad
         if a > 0.0:
             rv = (a * n_a[0], a * n_a[1], a * n_a[2])
             ang = math.sqrt(rv[0] ** 2 + rv[1] ** 2 + rv[2] ** 2)
             if ang > 0.0:
                 q = frames.quat_normalize(frames.quat_multiply(q, frames.quat_from_axis_angle(rv, ang)))
-        residual = s * math.sqrt(n_p[0] ** 2 + n_p[1] ** 2 + n_p[2] ** 2)
+        residual = s * math.sqrt(np0**2 + np1**2 + np2**2)
         return MocapSample(t_us=truth.t_us, seq=seq, pos_enu_m=pos, vel_enu_mps=vel, q_enu_flu_wxyz=q,
                            valid=True, residual_m=residual)

@@ -109,6 +109,17 @@ class JsbsimVehicle:
         self._hold_set = node("forces/hold-down").set_double_value
         self._run = fdm.run
         self._motors: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+        # Per-step fast path (world.py): the 16 setters of the moving arm points in write order
+        # (x0, z0, x1, z1, ...) and the rod points' 6 position setters (weights only on change).
+        j0 = airframe.ARM_PM_START
+        self._arm_xz_setters = tuple(
+            f for j in range(j0, j0 + airframe.N_ARM_POINT_MASSES) for f in (self._pm_x_set[j], self._pm_z_set[j])
+        )
+        r0 = airframe.ROD_PM_START
+        self._rod_pos_setters = tuple(
+            f for j in (r0, r0 + 1) for f in (self._pm_x_set[j], self._pm_y_set[j], self._pm_z_set[j])
+        )
+        self._rod_weight_lb = None  # last written rod point weight (lbs); None: not written yet
 
     # ------------------------------------------------------------ lifetime
     def close(self) -> None:
@@ -158,24 +169,47 @@ class JsbsimVehicle:
 
     def set_arm_points_xz(self, xz_flu_m: list[float]) -> None:
         """The 8 moving arm point masses: x0, z0, x1, z1, ... (body FLU, m); y never changes."""
-        sx, sz = self._pm_x_set, self._pm_z_set
         k = u.IN_PER_M
-        j = airframe.ARM_PM_START
-        for i in range(0, 16, 2):
-            sx[j](-xz_flu_m[i] * k)
-            sz[j](xz_flu_m[i + 1] * k)
-            j += 1
+        (sx0, sz0, sx1, sz1, sx2, sz2, sx3, sz3, sx4, sz4, sx5, sz5, sx6, sz6, sx7, sz7) = self._arm_xz_setters
+        (x0, z0, x1, z1, x2, z2, x3, z3, x4, z4, x5, z5, x6, z6, x7, z7) = xz_flu_m
+        sx0(-x0 * k)
+        sz0(z0 * k)
+        sx1(-x1 * k)
+        sz1(z1 * k)
+        sx2(-x2 * k)
+        sz2(z2 * k)
+        sx3(-x3 * k)
+        sz3(z3 * k)
+        sx4(-x4 * k)
+        sz4(z4 * k)
+        sx5(-x5 * k)
+        sz5(z5 * k)
+        sx6(-x6 * k)
+        sz6(z6 * k)
+        sx7(-x7 * k)
+        sz7(z7 * k)
 
     def set_arm_point_y(self, index: int, y_flu_m: float) -> None:
         self._pm_y_set[airframe.ARM_PM_START + index](-y_flu_m * u.IN_PER_M)
 
     def set_rod_points(self, mass_each_kg: float, p0_flu_m, p1_flu_m) -> None:
+        self.set_rod_points_flat(mass_each_kg, p0_flu_m[0], p0_flu_m[1], p0_flu_m[2], p1_flu_m[0], p1_flu_m[1], p1_flu_m[2])
+
+    def set_rod_points_flat(self, mass_each_kg: float, x0: float, y0: float, z0: float, x1: float, y1: float, z1: float) -> None:
+        """The rod's two point masses (kg each; body FLU, m); the weights are written only when they change."""
         k = u.IN_PER_M
-        for idx, p in ((airframe.ROD_PM_START, p0_flu_m), (airframe.ROD_PM_START + 1, p1_flu_m)):
-            self._pm_x_set[idx](-p[0] * k)
-            self._pm_y_set[idx](-p[1] * k)
-            self._pm_z_set[idx](p[2] * k)
-            self._pm_w_set[idx](mass_each_kg * u.LB_PER_KG)
+        sx0, sy0, sz0, sx1, sy1, sz1 = self._rod_pos_setters
+        sx0(-x0 * k)
+        sy0(-y0 * k)
+        sz0(z0 * k)
+        sx1(-x1 * k)
+        sy1(-y1 * k)
+        sz1(z1 * k)
+        w = mass_each_kg * u.LB_PER_KG
+        if w != self._rod_weight_lb:
+            self._pm_w_set[airframe.ROD_PM_START](w)
+            self._pm_w_set[airframe.ROD_PM_START + 1](w)
+            self._rod_weight_lb = w
 
     def set_hold_down(self, hold: bool) -> None:
         self._hold_set(1.0 if hold else 0.0)

@@ -43,3 +43,30 @@ class GustModel:
             g[2] = a * g[2] + b * w[2]
         m = self.mean
         return (m[0] + g[0], m[1] + g[1], m[2] + g[2])
+
+    def step_block_ned(self, scale: float = 1.0) -> tuple[list[float], list[float], list[float]]:
+        """Several steps at once (the rest of the current noise block): the winds ``step()`` would
+        return, as NED components times ``scale`` (e.g. ft per m): lists (north, east, down).
+
+        Exactly the numbers of repeated ``step()`` calls: the same recursion in the same order, only
+        without a call per step (the world's hot path)."""
+        m0, m1, m2 = self.mean
+        g = self.gust
+        if self.std > 0.0:
+            flat = self._noise.take_rest_flat()
+            a, b = self.a, self.b
+            g0, g1, g2 = g
+            n, e, d = [], [], []
+            an, ae, ad = n.append, e.append, d.append
+            it = iter(flat)
+            for w0, w1, w2 in zip(it, it, it):
+                g0 = a * g0 + b * w0
+                g1 = a * g1 + b * w1
+                g2 = a * g2 + b * w2
+                an((m1 + g1) * scale)
+                ae((m0 + g0) * scale)
+                ad(-(m2 + g2) * scale)
+            g[0], g[1], g[2] = g0, g1, g2
+            return n, e, d
+        k = 64
+        return [(m1 + g[1]) * scale] * k, [(m0 + g[0]) * scale] * k, [-(m2 + g[2]) * scale] * k
