@@ -149,7 +149,9 @@ class Vehicle:
         self._unacked_t_us: int | None = None
         self.t_us = 0
         self._seq = 0
-        self._expected_modes: set[str] = set()  # modes the mission itself asked for
+        # Modes the current step asked for (replaced at every step: LOITER is expected
+        # right after take-off, but a switch to it in OFFBOARD is the offboard-loss failsafe).
+        self._expected_modes: set[str] = set()
         self._last_mode: str | None = None
 
     # ------------------------------------------------------------- clock
@@ -304,7 +306,7 @@ class Vehicle:
         self._service("fcu_cmd_arm", ArmRequest(t_us=self.t_us, seq=self._next_seq(), arm=False), "disarm")
 
     def takeoff(self, altitude_m: float, tolerance_m: float = 0.08) -> None:
-        self._expected_modes.update({"AUTO.TAKEOFF", "AUTO.LOITER"})
+        self._expected_modes = {"AUTO.TAKEOFF", "AUTO.LOITER"}
         self._service("fcu_cmd_takeoff", TakeoffRequest(t_us=self.t_us, seq=self._next_seq(), altitude_m=altitude_m), "takeoff")
 
         def reached() -> bool:
@@ -315,15 +317,16 @@ class Vehicle:
         self.airborne_expected = True
 
     def set_mode(self, mode: str) -> None:
-        self._expected_modes.add(mode)
+        self._expected_modes = {mode}
         self._service("fcu_cmd_mode", SetModeRequest(t_us=self.t_us, seq=self._next_seq(), mode=mode), f"mode {mode}")
 
     def start_offboard(self) -> None:
+        self._expected_modes = {"OFFBOARD"}
         self._service("fcu_cmd_offboard", OffboardRequest(t_us=self.t_us, seq=self._next_seq(), engage=True), "offboard")
 
     def land(self) -> None:
         self.airborne_expected = False
-        self._expected_modes.add("AUTO.LAND")
+        self._expected_modes = {"AUTO.LAND"}
         self._service("fcu_cmd_land", EmptyRequest(t_us=self.t_us, seq=self._next_seq()), "land")
 
     def wait_landed(self) -> None:

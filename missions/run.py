@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.msgs import Keys, ReferenceKind, vehicle_name_for_instance
+from bridge.msgs import Keys, LandedState, ReferenceKind, vehicle_name_for_instance
+from missions.arm_motion import still_command
 from missions.library import MissionAborted, Timeouts, Vehicle
 from missions.plots import plot_tracking, plot_vectors
 from missions.recorder import McapRecorder, ZenohTap
@@ -59,11 +60,16 @@ def main(run: MissionRun) -> RunResult:
         tap = ZenohTap(session, keys.prefix, McapRecorder(out / "run.mcap")) if out else None
         if tap:
             vehicle.add_tick_listener(tap.flush)
+        landed: bool | None = None
         try:
             tracking, grasp, trajectory = _fly(vehicle, cfg, run.mission)
         except MissionAborted as exc:
             status, reason = exc.status, exc.reason
             log.error("mission %s ended %s: %s", run.mission, status.value, reason)
+            if exc.status in (RunStatus.FAILSAFE, RunStatus.ABORTED):
+                vehicle.set_tick_hook(None)  # stop whatever the mission was streaming (arm motion)
+                vehicle.send_joints(still_command(vehicle.t_us, 0))
+                landed = _bring_down(vehicle)
         except ValueError as exc:  # e.g. metrics over an empty window: never a silent number
             status, reason = RunStatus.ABORTED, f"results: {exc}"
         finally:
@@ -84,11 +90,41 @@ def main(run: MissionRun) -> RunResult:
         reason=reason,
         tracking=tracking,
         grasp=grasp,
+        extra={} if landed is None else {"landed_after_abort": landed},
     )
     if out:
         (out / "result.json").write_text(json.dumps(result.as_dict(), indent=2) + "\n")
         _plots(vehicle, trajectory, out, run.mission, controller_kind)
     return result
+
+
+def _bring_down(v: Vehicle, patience_s: float = 5.0, limit_s: float = 60.0) -> bool:
+    """After a failsafe or an abort: watch the autopilot's own action, land if it only holds.
+
+    Returns True once the vehicle is on the ground and disarmed (as a pilot would
+    make sure of before walking up to it), False if that did not happen in limit_s.
+    """
+    start = v.now_s
+    land_sent = False
+    while v.now_s - start < limit_s:
+        f = v.telemetry.fcu
+        if f is not None and f.connected and not f.armed and f.landed_state is LandedState.ON_GROUND:
+            return True
+        if f is not None and not f.armed:  # disarmed but not (yet) reported landed
+            if v.now_s - start > patience_s:
+                return f.landed_state is LandedState.ON_GROUND
+        if not land_sent and v.now_s - start > patience_s and f is not None and f.mode != "AUTO.LAND":
+            try:
+                v.land()
+            except MissionAborted as exc:
+                log.error("landing after abort: %s", exc.reason)
+            land_sent = True
+        try:
+            v.tick()
+        except MissionAborted as exc:
+            if exc.status is RunStatus.TIMEOUT:
+                return False  # the chain itself is gone
+    return False
 
 
 def _fly(v: Vehicle, cfg: UamConfig, mission: str):

@@ -106,3 +106,12 @@ def test_logs_are_written_per_child(tmp_path):
     sup = Supervisor(log_dir=tmp_path, grace_s=1.0)
     out = sup.run([ChildSpec("mission", (PY, "-c", "print('hello from mission')"))], primary="mission", timeout_s=10)
     assert out.ok and "hello from mission" in (tmp_path / "mission.log").read_text()
+
+
+def test_a_non_essential_child_may_die_without_ending_the_run():
+    sup = Supervisor(grace_s=2.0)
+    out = sup.run([sleeper("sitl"), ChildSpec("controller", (PY, "-c", "import sys; sys.exit(9)")),
+                   ChildSpec("mission", (PY, "-c", "import time; time.sleep(1.0)"))],
+                  primary="mission", timeout_s=30, essential=("sitl",))
+    assert out.reason is StopReason.PRIMARY_EXITED and out.ok and out.exit_codes["controller"] == 9
+    assert not any(alive(p) for p in sup.pids.values())

@@ -94,8 +94,14 @@ class Supervisor:
         log.info("started %s (pid %d): %s", spec.name, proc.pid, " ".join(spec.argv))
         return proc
 
-    def run(self, specs: Sequence[ChildSpec], primary: str, timeout_s: float) -> RunOutcome:
-        """Start all specs, wait for the primary, stop everyone, report why the run ended."""
+    def run(self, specs: Sequence[ChildSpec], primary: str, timeout_s: float,
+            essential: Sequence[str] | None = None) -> RunOutcome:
+        """Start all specs, wait for the primary, stop everyone, report why the run ended.
+
+        ``essential``: the children whose early exit ends the run (default: all).
+        Others may die (e.g. the controller: the autopilot's failsafe takes over and
+        the primary reports it); their exit is logged and the run goes on.
+        """
         if primary not in {s.name for s in specs}:
             raise ValueError(f"primary {primary!r} is not among the children")
         previous = signal.getsignal(signal.SIGTERM)
@@ -110,7 +116,8 @@ class Supervisor:
         try:
             for spec in specs:
                 self.start(spec)
-            reason, detail = self._watch(primary, timeout_s, interrupted)
+            must_live = set(essential) if essential is not None else {sp.name for sp in specs}
+            reason, detail = self._watch(primary, timeout_s, interrupted, must_live)
         except KeyboardInterrupt:
             reason, detail = StopReason.INTERRUPTED, "interrupted (Ctrl-C)"
         finally:
@@ -119,18 +126,22 @@ class Supervisor:
                 signal.signal(signal.SIGTERM, previous)
         return RunOutcome(reason, detail, codes, codes.get(primary))
 
-    def _watch(self, primary: str, timeout_s: float, interrupted: dict) -> tuple[StopReason, str]:
+    def _watch(self, primary: str, timeout_s: float, interrupted: dict, must_live: set[str]) -> tuple[StopReason, str]:
         deadline = time.monotonic() + timeout_s
+        reported: set[str] = set()
         while True:
             if interrupted["flag"]:
                 return StopReason.INTERRUPTED, "interrupted (SIGTERM)"
             for name, proc in self._procs.items():
                 code = proc.poll()
-                if code is None:
+                if code is None or name in reported:
                     continue
                 if name == primary:
                     return StopReason.PRIMARY_EXITED, f"{name} exited with code {code}"
-                return StopReason.CHILD_FAILED, f"{name} exited early with code {code}"
+                if name in must_live:
+                    return StopReason.CHILD_FAILED, f"{name} exited early with code {code}"
+                reported.add(name)
+                log.warning("%s exited early with code %s; the run goes on without it", name, code)
             if time.monotonic() > deadline:
                 return StopReason.TIMEOUT, f"no result within {timeout_s:.0f} s wall time"
             try:

@@ -69,7 +69,10 @@ def fly(args: argparse.Namespace, mission: str, controller: str, out_dir: Path) 
     if result_path.exists():
         result_path.unlink()  # never report a previous run's result
     t0 = time.monotonic()
-    outcome = Supervisor(log_dir=out_dir / "logs").run(stack_children(opts), primary="mission", timeout_s=args.timeout)
+    # The controller may die mid-flight: the autopilot's offboard-loss failsafe takes over
+    # and the mission reports it. Without the sitl or the bridge there is nothing to report on.
+    outcome = Supervisor(log_dir=out_dir / "logs").run(stack_children(opts), primary="mission", timeout_s=args.timeout,
+                                                       essential=("sitl", "bridge"))
     if result_path.exists():
         result = json.loads(result_path.read_text())
         if not outcome.ok and result.get("status") == "complete":

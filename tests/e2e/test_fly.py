@@ -1,0 +1,121 @@
+"""The whole stack as a user runs it: `uam fly` starting sitl, bridge, controller and mission.
+
+Four real processes, real MAVLink over UDP, real Zenoh. Shortened flights so
+that CI stays within its budget; the full-length figures are in the notes.
+Every instance gets its own ports (--instance) and Zenoh ports (free ports
+picked by `uam fly`), so these tests can run in parallel with others.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+SHORT = [
+    "--set", "mission.settle_s=1.0",
+    "--set", "mission.approach_s=2.0",
+]
+
+
+def free_instance() -> int:
+    # MAVLink ports are 14030/14280/14540/14550/14580/18570 + N: spread N so that
+    # parallel tests (and other test modules using their own instances) do not meet.
+    return random.Random(os.getpid() ^ time.time_ns()).randrange(100, 3000)
+
+
+def fly(tmp: Path, mission: str, *extra: str, timeout: float = 300.0) -> tuple[dict, subprocess.CompletedProcess]:
+    out = tmp / "run"
+    cmd = [sys.executable, "-m", "uam.cli", "fly", mission, "--out", str(out), "--instance", str(free_instance()),
+           "--timeout", str(timeout - 20), *SHORT, *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    result = json.loads((out / "result.json").read_text())
+    return result, proc
+
+
+def test_short_figure8_through_all_four_processes(tmp_path):
+    result, proc = fly(tmp_path, "figure8", "--set", "mission.tracking_duration_s=14",
+                       "--set", "mission.tracking_window_s=[4,14]")
+    assert result["status"] == "complete", (result, proc.stderr[-2000:])
+    tr = result["tracking"]
+    assert tr["samples"] >= 900  # 10 s of 100 Hz mocap
+    # Limits: a few times the paper's DNN-RISE errors (Table II: max 0.07-0.10 m), far
+    # below what a lost or diverging vehicle shows.
+    within = all(tr["max_m"][a] < 0.30 for a in "xyz") and all(tr["mean_m"][a] < 0.12 for a in "xyz")
+    assert within, tr
+    assert result["controller"] == "dnn-rise" and result["pacing"] == "lockstep"
+    assert all(code == 0 for name, code in result["stack_exit_codes"].items() if name == "mission")
+    out = tmp_path / "run"
+    assert (out / "run.mcap").stat().st_size > 10_000 and (out / "position.png").exists()
+    assert {p.name for p in (out / "logs").iterdir()} == {"sitl.log", "bridge.log", "controller.log", "mission.log"}
+
+
+def _comparable(result: dict) -> dict:
+    return {k: v for k, v in result.items() if k not in ("wall_time_s", "real_time_factor", "stack_exit_codes")}
+
+
+def test_two_lockstep_runs_with_the_same_seed_are_identical(tmp_path):
+    args = ("--set", "mission.tracking_window_s=[1,3]", "--seed", "3")
+    a, pa = fly(tmp_path / "a", "takeoff", *args)
+    b, pb = fly(tmp_path / "b", "takeoff", *args)
+    assert a["status"] == "complete", pa.stderr[-2000:]
+    assert _comparable(a) == _comparable(b)
+    c, _ = fly(tmp_path / "c", "takeoff", "--set", "mission.tracking_window_s=[1,3]", "--seed", "4")
+    assert c["status"] == "complete" and c["tracking"] != a["tracking"]  # another seed, other noise
+
+
+def test_a_realtime_run_completes(tmp_path):
+    result, proc = fly(tmp_path, "takeoff", "--pacing", "realtime", "--speed", "2", "--set", "mission.tracking_window_s=[1,3]")
+    assert result["status"] == "complete", proc.stderr[-2000:]
+    assert result["pacing"] == "realtime"
+    assert 1.5 < result["real_time_factor"] < 2.5  # paced to the wall clock x 2 (start-up included)
+
+
+def _children_of(pid: int) -> dict[int, str]:
+    out = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            if ppid == pid:
+                out[int(entry.name)] = (entry / "cmdline").read_text().replace("\0", " ")
+        except (FileNotFoundError, ProcessLookupError, IndexError, ValueError):
+            continue
+    return out
+
+
+def test_killing_the_controller_mid_flight_ends_in_failsafe_and_the_vehicle_lands(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "uam.cli", "fly", "figure8", "--pacing", "realtime", "--speed", "2", "--out", str(out),
+           "--instance", str(free_instance()), "--timeout", "200", *SHORT]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # Wait until the mission is tracking the reference (its log says so through the mcap? simpler: time).
+        deadline = time.monotonic() + 60
+        controller = None
+        while time.monotonic() < deadline and controller is None:
+            controller = next((p for p, c in _children_of(proc.pid).items() if " controller " in f" {c} "), None)
+            time.sleep(0.2)
+        assert controller is not None, "controller process not found"
+        time.sleep(12.0)  # ~24 s of sim time at x2: in OFFBOARD, flying the figure-eight
+        os.kill(controller, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    result = json.loads((out / "result.json").read_text())
+    assert result["status"] == "failsafe", (result, stderr[-2000:])
+    assert "AUTO.LOITER" in result["reason"] or "AUTO.LAND" in result["reason"]
+    assert result["landed_after_abort"] is True
+    assert result["stack_exit_codes"]["controller"] == -signal.SIGKILL
