@@ -71,11 +71,7 @@ def fly_grasp(v: Vehicle, cfg: UamConfig) -> tuple[GraspOutcome, TrackingMetrics
     move_to(v, here, above_grasp, m.grasp_approach_s, 0.5)
     move_to(v, above_grasp, at_grasp, 1.5, 0.5)
 
-    v.send_gripper(True, True)
-    v.hold_for(m.grasp_close_s)
-    world = v.telemetry.world
-    if world is not None and not world.grasped:
-        raise MissionAborted(RunStatus.ABORTED, f"grasp missed (world: {world.grasp_misses} misses, rod {world.payload_state})")
+    _grasp(v, cfg, at_grasp)
 
     offset = np.subtract(at_grasp, p.start_stand_enu_m)  # rod centre -> vehicle while held
     release = tuple(float(x) for x in np.add(p.target_stand_enu_m, offset) + (0.0, 0.0, m.release_clearance_m))
@@ -108,6 +104,42 @@ def fly_grasp(v: Vehicle, cfg: UamConfig) -> tuple[GraspOutcome, TrackingMetrics
         # Tracking over the carry, against the piecewise reference flown.
         tracking = _carry_metrics(v, carry_ref, t_carry)
     return outcome, tracking
+
+
+GRASP_ATTEMPTS = 3
+
+
+def _grasp(v: Vehicle, cfg: UamConfig, at_grasp: Vec3) -> None:
+    """Close the claws when the vehicle is (predicted to be) at the grasp pose; retry a miss.
+
+    The claws take claw_open_rad / claw_speed_radps to close, during which the
+    vehicle keeps moving (its hover is not still: RISE's sign term keeps it in a
+    small limit cycle), so the mission closes when the position predicted at the
+    end of the closing time is within half the grasp tolerance, as an operator
+    watching the mocap would. A miss (WorldStatus) opens the claws and tries again.
+    """
+    m, arms = cfg.mission, cfg.arms
+    close_s = (arms.claw_open_rad - arms.claw_closed_rad) / arms.claw_speed_radps
+    tol = 0.5 * cfg.payload.grasp_tolerance_m
+    for attempt in range(1, GRASP_ATTEMPTS + 1):
+        start = v.now_s
+        while v.now_s - start < m.grasp_close_s * 10:
+            s = v.telemetry.mocap
+            if s is not None and s.valid:
+                pred = [s.pos_enu_m[i] + s.vel_enu_mps[i] * close_s for i in range(3)]
+                if math.dist(pred, at_grasp) < tol:
+                    break
+            v.tick()
+        v.send_gripper(True, True)
+        v.hold_for(m.grasp_close_s)
+        world = v.telemetry.world
+        if world is None or world.grasped:
+            return
+        v.send_gripper(False, False)
+        v.hold_for(close_s + 0.5)
+    w = v.telemetry.world
+    raise MissionAborted(RunStatus.ABORTED, f"grasp missed {GRASP_ATTEMPTS} times (world: {w.grasp_misses} misses, "
+                         f"rod {w.payload_state})" if w else "grasp missed")
 
 
 def _carry_metrics(v: Vehicle, segments, t0_us: int) -> TrackingMetrics | None:

@@ -140,6 +140,7 @@ class Vehicle:
         self._buffer: list[tuple[str, Message]] = []
         self.follow_acks = tuple(follow_acks) if lockstep else ()
         self.history = History()
+        self.partial_results: dict[str, object] = {}  # what a mission measured before it ended (kept on abort)
         self.recording = False
         self._ref_pub = TypedPublisher(session, keys.reference, ReferenceTrajectory)
         self._joints_pub = TypedPublisher(session, keys.joints_cmd, JointCommand)
@@ -254,8 +255,8 @@ class Vehicle:
         if fcu is None or not fcu.connected or not fcu.mode:
             return
         previous, self._last_mode = self._last_mode, fcu.mode
-        if previous is None or previous == fcu.mode:
-            return
+        if previous is None or previous == fcu.mode or not fcu.armed:
+            return  # a disarmed vehicle (e.g. back to hold after the auto-disarm on landing) is in no failsafe
         if fcu.mode in FAILSAFE_MODES and fcu.mode not in self._expected_modes:
             texts = "; ".join(t.text for t in self.telemetry.statustexts[-3:])
             raise MissionAborted(

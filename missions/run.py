@@ -65,6 +65,8 @@ def main(run: MissionRun) -> RunResult:
             tracking, grasp, trajectory = _fly(vehicle, cfg, run.mission)
         except MissionAborted as exc:
             status, reason = exc.status, exc.reason
+            tracking = vehicle.partial_results.get("tracking")  # type: ignore[assignment]
+            trajectory = vehicle.partial_results.get("trajectory")
             log.error("mission %s ended %s: %s", run.mission, status.value, reason)
             if exc.status in (RunStatus.FAILSAFE, RunStatus.ABORTED):
                 vehicle.set_tick_hook(None)  # stop whatever the mission was streaming (arm motion)

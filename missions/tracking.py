@@ -90,13 +90,16 @@ def fly_reference(v: Vehicle, cfg: UamConfig, kind: ReferenceKind, arm_motion: s
     v.hold_for(m.tracking_duration_s)
     v.set_tick_hook(None)
     v.recording = False
+    window = (t0_s + m.tracking_window_s[0], t0_s + m.tracking_window_s[1])
+    metrics = metrics_from_history(v, trajectory, window)
+    v.partial_results["tracking"] = metrics  # kept even if the landing goes wrong
+    v.partial_results["trajectory"] = trajectory
     end = trajectory.sample(v.now_s).pos_enu_m
     v.send_reference(reference(ReferenceKind.HOLD, v.t_us, end))
     v.send_joints(still_command(v.t_us, 0))
     v.hold_for(m.settle_s)
     land(v, cfg)
-    window = (t0_s + m.tracking_window_s[0], t0_s + m.tracking_window_s[1])
-    return metrics_from_history(v, trajectory, window), trajectory
+    return metrics, trajectory
 
 
 def metrics_from_history(v: Vehicle, trajectory: Trajectory, window_s: tuple[float, float]) -> TrackingMetrics:
