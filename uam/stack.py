@@ -20,6 +20,11 @@ from dataclasses import dataclass, field
 from uam.supervisor import ChildSpec
 
 PROCESSES = ("sitl", "bridge", "controller", "mission")
+# Per-mission settings every process of the stack gets (before the user's --set, which win).
+# The rod's start stand is at the origin: the grasp mission takes off 1 m west of it.
+MISSION_OVERRIDES: dict[str, tuple[str, ...]] = {
+    "grasp": ("scenario.initial_pos_enu_m=[-1.0,0.0,0.0]",),
+}
 # Who the sitl waits for at every tick in lockstep, and whom the bridge waits for before it acks.
 LOCKSTEP_SITL_WAITS_FOR = ("bridge", "mission")
 LOCKSTEP_BRIDGE_WAITS_FOR = ("controller",)
@@ -52,7 +57,7 @@ def process_args(name: str, opts: StackOptions) -> list[str]:
     common: list[str] = []
     if opts.config_path:
         common += ["--config", opts.config_path]
-    for override in opts.overrides:
+    for override in (*MISSION_OVERRIDES.get(opts.mission, ()), *opts.overrides):
         common += ["--set", override]
     if opts.zenoh_mode:
         common += ["--set", f"zenoh.mode={opts.zenoh_mode}"]
