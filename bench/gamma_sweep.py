@@ -14,7 +14,7 @@ every axis is at most OK_RATIO × RISE-alone's (f̂_d ≡ 0, same seed, rate and
 trajectory). OK_RATIO = 2 sits above the metric's own noise floor: at Γ = 100,
 where f̂_d stays below 4 mN rms, the per-axis max-error ratio spreads over 0.62–1.50,
 because RISE's sgn(e_2) on noisy measurements makes mm-level errors depend
-chaotically on tiny perturbations; unstable runs show ratios of 20–230.
+chaotically on tiny perturbations; unstable runs show ratios of 20–240.
 A Γ is *stable* at a (rate, init) cell when every seed × trajectory is ok.
 The default Γ is the largest grid value that is stable in every cell *and*
 whose next grid value up is also stable everywhere (one grid step, ≈ 3×, of

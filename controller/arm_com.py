@@ -68,7 +68,7 @@ class ArmComModel:
         self._mount_r = tuple(float(c) for c in arms.mount_right_flu_m)
         self._mount_l = tuple(float(c) for c in arms.mount_left_flu_m)
         self._last_key: tuple[float, ...] | None = None
-        self._last: ArmCom | None = None
+        self._last: Vec3 = (0.0, 0.0, 0.0)
 
     @classmethod
     def from_config(cls, cfg) -> ArmComModel:  # cfg: UamConfig (untyped to keep imports light)
@@ -105,13 +105,17 @@ class ArmComModel:
         return x, mm * mount[1], z
 
     def com(self, right_joint_pos_rad: Vec3, left_joint_pos_rad: Vec3) -> ArmCom:
-        """Centre of mass of both arms (body FLU). Cached: joints often repeat between mocap samples."""
+        """Centre of mass of both arms (body FLU)."""
+        return ArmCom(self.mass_kg, self.com_flu_m(right_joint_pos_rad, left_joint_pos_rad))
+
+    def com_flu_m(self, right_joint_pos_rad: Vec3, left_joint_pos_rad: Vec3) -> Vec3:
+        """Centre of mass of both arms, body FLU. Cached: joints often repeat between mocap samples."""
         key = (right_joint_pos_rad[0], right_joint_pos_rad[1], left_joint_pos_rad[0], left_joint_pos_rad[1])
-        if key == self._last_key and self._last is not None:
+        if key == self._last_key:
             return self._last
         rx, ry, rz = self._arm_moment(self._mount_r, key[0], key[1])
         lx, ly, lz = self._arm_moment(self._mount_l, key[2], key[3])
         inv = 1.0 / self.mass_kg
-        out = ArmCom(self.mass_kg, ((rx + lx) * inv, (ry + ly) * inv, (rz + lz) * inv))
+        out = ((rx + lx) * inv, (ry + ly) * inv, (rz + lz) * inv)
         self._last_key, self._last = key, out
         return out

@@ -35,7 +35,7 @@ class CompensationModel:
         self._roc_scale = arms.mass_kg / mass_kg if r_oc_model == "system_com" else 1.0
 
     def r_oc_flu_m(self, right_joint_pos_rad: Vec3, left_joint_pos_rad: Vec3) -> Vec3:
-        c = self.arms.com(right_joint_pos_rad, left_joint_pos_rad).com_flu_m
+        c = self.arms.com_flu_m(right_joint_pos_rad, left_joint_pos_rad)
         s = self._roc_scale
         return (c[0] * s, c[1] * s, c[2] * s)
 

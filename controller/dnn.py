@@ -211,12 +211,14 @@ class AdaptiveDnn:
         self._norm_sq[i] = self._exact_norm_sq(i)
 
     def _enforce_bound(self, i: int) -> None:
-        """Exact ‖V̂_i‖² ≤ V̄_i. The running norm is exact only up to rounding, so a layer the
-        step left on the bound may sit a hair above it; pull it ≈ 4e-15 inside, so any
-        summation order agrees."""
+        """‖V̂_i‖² ≤ V̄_i by any summation. The running norm is exact only up to rounding, so
+        a layer the step left on the bound may sit a hair above it; a layer within 1e-14 of
+        the bound is pulled 2e-14 inside, far more than any float sum of these sizes errs
+        (numpy's pairwise sum, a plain sum and math.fsum then all agree)."""
         bound = self.bound_sq[i]
-        while self._norm_sq[i] > bound:
-            self._rescale(i, math.sqrt(bound / self._norm_sq[i]) * (1.0 - 2e-15))
+        limit = bound * (1.0 - 1e-14)
+        while self._norm_sq[i] > limit:
+            self._rescale(i, math.sqrt(bound * (1.0 - 2e-14) / self._norm_sq[i]))
 
     # ------------------------------------------------------------ forward
     def predict(self, pd_dot: Sequence[float]) -> list[float]:

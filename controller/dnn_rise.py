@@ -90,5 +90,4 @@ class DnnRiseLaw(ForceLaw):
         return tuple(self.dnn.projection_active) if self.dnn is not None else ()
 
     def windup_blocked(self) -> tuple[bool, bool, bool]:
-        b = self.rise.windup_blocked
-        return (b[0], b[1], b[2])
+        return tuple(self.rise.windup_blocked)

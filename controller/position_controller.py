@@ -186,14 +186,19 @@ class PositionController:
         fc = self.compensation.f_c(q, inp.body_rate_flu_radps, inp.right_joint_pos_rad, inp.left_joint_pos_rad)
         u = self.law.force(e1, e1_dot, ref, dt_int, self._first)
         uc = (u[0] + fc[0], u[1] + fc[1], u[2] + fc[2])
-        cmd = self.attitude(uc, ref.yaw_enu_rad)
-        f = cmd.force_enu_n
-        if not math.isfinite(cmd.thrust_n + sum(cmd.q_enu_flu_wxyz)):
+        cmd = None
+        if math.isfinite(uc[0] + uc[1] + uc[2]):
+            try:
+                cmd = self.attitude(uc, ref.yaw_enu_rad)
+            except (ValueError, ZeroDivisionError, OverflowError):
+                cmd = None
+        if cmd is None or not math.isfinite(cmd.thrust_n + sum(cmd.q_enu_flu_wxyz)):
             # Finite inputs, non-finite command: an internal overflow. Drop the
             # integral state so the next sample starts clean, keep the output safe.
             self.law.reset()
             self._first = True
             return self._refuse(inp, "non-finite command from finite inputs (law state reset)")
+        f = cmd.force_enu_n
         if self.anti_windup:
             self.law.limit_feedback((uc[0] - f[0], uc[1] - f[1], uc[2] - f[2]))
         self._first = False

@@ -23,6 +23,7 @@ from __future__ import annotations
 Vec3 = tuple[float, float, float]
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 _SAT_TOL_N = 1e-9  # a cut smaller than this is rounding, not saturation
+_NOT_BLOCKED = (False, False, False)
 
 
 class RiseFeedback:
@@ -39,7 +40,7 @@ class RiseFeedback:
         self.integral: list[float] = [0.0, 0.0, 0.0]
         self.mu: Vec3 = _ZERO
         self._integrand: list[float] | None = None
-        self.windup_blocked: list[bool] = [False, False, False]
+        self.windup_blocked: tuple[bool, bool, bool] = _NOT_BLOCKED
 
     def start(self, e2: Vec3) -> None:
         """Engage: e_2(0) = this sample's e_2, integral zero."""
@@ -52,11 +53,15 @@ class RiseFeedback:
         g = self._integrand
         if g is None or dt <= 0.0:
             return
-        blocked = self.windup_blocked
+        b = self.windup_blocked
         s = self.integral
-        for j in range(3):
-            if not blocked[j]:
-                s[j] += dt * g[j]
+        # unrolled: this runs once per control update
+        if not b[0]:
+            s[0] += dt * g[0]
+        if not b[1]:
+            s[1] += dt * g[1]
+        if not b[2]:
+            s[2] += dt * g[2]
 
     def output(self, e2: Vec3) -> Vec3:
         """μ at this sample; also records this sample's integrand for the next advance()."""
@@ -73,7 +78,7 @@ class RiseFeedback:
             gk2[1] * y + (b1[1] if y > 0.0 else (-b1[1] if y < 0.0 else 0.0)),
             gk2[2] * z + (b1[2] if z > 0.0 else (-b1[2] if z < 0.0 else 0.0)),
         ]
-        self.windup_blocked = [False, False, False]
+        self.windup_blocked = _NOT_BLOCKED
         self.mu = mu
         return mu
 
@@ -82,6 +87,4 @@ class RiseFeedback:
         g = self._integrand
         if g is None or (cut[0] == 0.0 and cut[1] == 0.0 and cut[2] == 0.0):
             return  # unsaturated: the limits return the demand unchanged, so the cut is exactly zero
-        self.windup_blocked = [
-            abs(cut[j]) > _SAT_TOL_N and cut[j] * g[j] < 0.0 for j in range(3)
-        ]
+        self.windup_blocked = tuple(abs(cut[j]) > _SAT_TOL_N and cut[j] * g[j] < 0.0 for j in range(3))

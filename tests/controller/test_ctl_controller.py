@@ -255,3 +255,23 @@ def test_status_message_carries_every_field():
     assert msg.fd_hat_n == st.fd_hat_n and msg.u_c_n == st.u_c_n
     assert len(msg.layer_weight_norms) == 4 and len(msg.projection_active) == 4
     assert msg.engaged and msg.controller is ControllerKind.DNN_RISE
+
+
+def test_given_finite_but_absurd_input_when_updated_then_no_nan_leaves_and_law_restarts():
+    """5e307 m errors are finite inputs, but K_p e_1 overflows to inf: refused, nothing non-finite emitted."""
+    c = PositionController.from_config(CFG, "pd")
+    c.engage()
+    good = c.update(sample(0.0))
+    out = c.update(sample(0.01, pos=(5e307, 5e307, 0.0)))
+    assert out.refused and output_is_finite(out) and out.thrust_n == good.thrust_n
+    assert "non-finite command" in c.status().reject_reason
+    assert not c.update(sample(0.02)).refused
+
+
+def test_given_huge_finite_errors_when_updated_then_a_saturated_finite_command():
+    lim = CFG.controller.limits
+    c = PositionController.from_config(CFG, "dnn-rise")
+    c.engage()
+    outs = [c.update(sample(0.01 * n, pos=(1e300, -1e300, 1e300), vel=(1e300, 1e300, -1e300))) for n in range(5)]
+    assert all(output_is_finite(o) and not o.refused for o in outs)
+    assert all(lim.min_thrust_n - 1e-9 <= o.thrust_n <= lim.max_thrust_n + 1e-9 for o in outs)
