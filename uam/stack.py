@@ -88,3 +88,71 @@ def embedded_topology(ports: dict[str, int]) -> tuple[dict[str, str], tuple[str,
     """Listen endpoint per process and the hub (sitl) to connect to, on loopback."""
     listen = {name: f"tcp/127.0.0.1:{port}" for name, port in ports.items()}
     return listen, (listen["sitl"],)
+
+
+# --------------------------------------------------------------------------
+# Containers (docker/compose.yaml, docker/compose.hardware.yaml). Additions only:
+# nothing above changed, ``uam fly`` does not use these. The compose files are
+# generated from compose_process_args (``python -m uam.compose``) and a test
+# checks the committed files equal the generator's output, so the containers
+# run exactly what ``uam fly`` would run, plus the compose topology's settings:
+# Zenoh clients of a router, MAVLink between the sitl and bridge services by name.
+
+CONTAINER_CONFIG_DIR = "/opt/uam/config"  # the image's config/ ($UAM_CONFIG_DIR); compose mounts ../config here
+CONTAINER_RUNS_DIR = "/runs"  # compose mounts ../runs here: result.json, plots, logs
+COMPOSE_ZENOH_CLIENT_FILE = f"{CONTAINER_CONFIG_DIR}/zenoh/client.json5"
+
+
+@dataclass(frozen=True)
+class ComposeTopology:
+    """Where the processes of a containerised stack find each other.
+
+    The defaults are docker/compose.yaml's: service names on the compose
+    network, instance 0 (each container has its own ports). A native run of the
+    same topology (tests/docker) swaps in loopback addresses, another Zenoh
+    client file (the router's loopback port) and an instance offset.
+    ``sitl_host=None`` is the hardware topology: no simulator, the bridge keeps
+    the config's fcu_url (serial) and no MAVLink overrides are added.
+    """
+
+    zenoh_config_file: str = COMPOSE_ZENOH_CLIENT_FILE
+    sitl_host: str | None = "sitl"  # where the bridge sends MAVLink (bridge.fcu_url's remote host)
+    bridge_host: str = "bridge"  # where the sitl's onboard link sends
+    gcs_host: str = "host.docker.internal"  # QGroundControl / MAVSDK on the docker host (extra_hosts: host-gateway)
+    config_path: str | None = None  # None: $UAM_CONFIG_DIR/sitl.yaml
+    pacing: str = "lockstep"
+    instance: int = 0
+    runs_dir: str = CONTAINER_RUNS_DIR
+
+
+COMPOSE_TOPOLOGY = ComposeTopology()
+HARDWARE_TOPOLOGY = ComposeTopology(sitl_host=None, config_path=f"{CONTAINER_CONFIG_DIR}/hardware.yaml", pacing="realtime")
+
+
+def compose_overrides(topo: ComposeTopology) -> tuple[str, ...]:
+    """The --set overrides that wire one topology (ports are the config's; --instance offsets them)."""
+    out = [f"zenoh.config_file={topo.zenoh_config_file}"]
+    if topo.sitl_host is not None:
+        out += [
+            f"sitl.onboard_link.remote_host={topo.bridge_host}",
+            f"sitl.gcs_link.remote_host={topo.gcs_host}",
+            f"sitl.api_link.remote_host={topo.gcs_host}",
+            f"bridge.fcu_url=udp://:14030@{topo.sitl_host}:14280",
+        ]
+    return tuple(out)
+
+
+def compose_options(mission: str, topo: ComposeTopology = COMPOSE_TOPOLOGY, controller: str = "dnn-rise",
+                    overrides: Sequence[str] = ()) -> StackOptions:
+    """The StackOptions of a containerised stack; ``overrides`` (the user's) come last and win."""
+    return StackOptions(
+        mission=mission, controller=controller, config_path=topo.config_path,
+        overrides=(*compose_overrides(topo), *overrides), instance=topo.instance, pacing=topo.pacing,
+        out_dir=f"{topo.runs_dir}/{mission}-{controller}",
+    )
+
+
+def compose_process_args(name: str, mission: str, topo: ComposeTopology = COMPOSE_TOPOLOGY,
+                         controller: str = "dnn-rise", overrides: Sequence[str] = ()) -> list[str]:
+    """The ``uam ...`` arguments of one compose service (the image's entrypoint is ``uam_command("python")``)."""
+    return process_args(name, compose_options(mission, topo, controller, overrides))

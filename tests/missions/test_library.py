@@ -142,6 +142,7 @@ def test_an_unrequested_mode_change_is_reported_as_failsafe(sessions):
     stack, v = _run_with(sessions, lockstep=False, failsafe_at_s=0.5)
     try:
         v.wait_connected()
+        v.arm()  # a disarmed vehicle changing mode is in no failsafe
         with pytest.raises(MissionAborted) as info:
             v.hold_for(5.0)
         assert info.value.status is RunStatus.FAILSAFE and "AUTO.LAND" in info.value.reason
