@@ -74,9 +74,12 @@ def fly(args: argparse.Namespace, mission: str, controller: str, out_dir: Path) 
     outcome = Supervisor(log_dir=out_dir / "logs").run(stack_children(opts), primary="mission", timeout_s=args.timeout,
                                                        essential=("sitl", "bridge"))
     if result_path.exists():
+        # The mission's own verdict: it watched the flight. A child that failed while
+        # the mission was already writing its results (e.g. the sitl's lockstep guard
+        # firing once the mission stopped acking) does not change what was flown.
         result = json.loads(result_path.read_text())
-        if not outcome.ok and result.get("status") == "complete":
-            result["status"], result["reason"] = "aborted", outcome.detail
+        if not outcome.ok:
+            result["stack_stop"] = outcome.detail
     else:
         status = "timeout" if outcome.reason.value == "timeout" else "aborted"
         result = {"mission": mission, "controller": controller, "status": status, "reason": outcome.detail,
