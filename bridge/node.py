@@ -85,6 +85,7 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 LOCKSTEP_RX_GRACE_S = 0.05  # wall time to wait for FCU frames a lockstep tick says were sent
+LOCKSTEP_PARTICIPANT_LOST_S = 2.0  # below the sitl's 5 s guard: a dead node is dropped before the run aborts
 CAP_PARAM_ENCODE_BYTEWISE = 16
 CAP_PARAM_ENCODE_C_CAST = 131072
 
@@ -190,6 +191,8 @@ class BridgeNode:
         self._next_hello = now
         self._rx_wait_since: float | None = None
         self._fcu_last_rx_seq = -1
+        self._ack_wait_since: float | None = None
+        self._ack_wait_tick = -1
         self._next_status = now + 1.0 / b.status_rate_hz
         self._next_timesync = now + 0.1 if b.timesync_rate_hz > 0 else math.inf
 
@@ -383,6 +386,8 @@ class BridgeNode:
             deadline = min(deadline, self._next_hello)
         if self.lockstep and self._rx_wait_since is not None:
             deadline = min(deadline, self._rx_wait_since + LOCKSTEP_RX_GRACE_S)
+        if self.lockstep and self._ack_wait_since is not None:
+            deadline = min(deadline, self._ack_wait_since + LOCKSTEP_PARTICIPANT_LOST_S)
         if fv.connected:
             deadline = min(deadline, fv.last_heartbeat + b.heartbeat_timeout_s + 1e-3)
         wd = self.watchdog.deadline()
@@ -758,8 +763,21 @@ class BridgeNode:
         # for only LOCKSTEP_RX_GRACE_S of wall time.
         while self._ticks:
             t_k, fcu_seq = self._ticks[0]
-            if any(self._acked_by.get(n, -1) < t_k for n in self.lockstep_wait_for):
-                return
+            missing = [n for n in self.lockstep_wait_for if self._acked_by.get(n, -1) < t_k]
+            if missing:
+                # A participant that stopped acking (e.g. the controller died) must not stall
+                # the clock: after LOCKSTEP_PARTICIPANT_LOST_S of wall time we go on without it,
+                # so that the autopilot's own offboard-loss failsafe can act on sim time.
+                now = time.monotonic()
+                if self._ack_wait_since is None or self._ack_wait_tick != t_k:
+                    self._ack_wait_since, self._ack_wait_tick = now, t_k
+                    return
+                if now - self._ack_wait_since < LOCKSTEP_PARTICIPANT_LOST_S:
+                    return
+                self.lockstep_wait_for = tuple(n for n in self.lockstep_wait_for if n not in missing)
+                self.event("lockstep_participant_lost",
+                           f"{', '.join(missing)}: no ack for t_us={t_k} in {LOCKSTEP_PARTICIPANT_LOST_S:.1f} s; going on without")
+            self._ack_wait_since = None
             # seen "at or after" fcu_seq, modulo 256 (the sitl keeps sending while it waits)
             behind = fcu_seq >= 0 and (self._fcu_last_rx_seq < 0 or (self._fcu_last_rx_seq - fcu_seq) % 256 >= 128)
             if behind:

@@ -105,9 +105,13 @@ def _children_of(pid: int) -> dict[int, str]:
     return out
 
 
-def test_killing_the_controller_mid_flight_ends_in_failsafe_and_the_vehicle_lands(tmp_path):
+@pytest.mark.parametrize("pacing, wait_s", [("realtime", 12.0), ("lockstep", 7.0)])
+def test_killing_the_controller_mid_flight_ends_in_failsafe_and_the_vehicle_lands(tmp_path, pacing, wait_s):
+    # realtime x2: 12 s wall is ~24 s of sim; lockstep (RTF ~3): 7 s wall is ~15-20 s of sim.
+    # Either way the vehicle is in OFFBOARD, flying the figure-eight. In lockstep the bridge
+    # must drop the dead controller from its acks, or the clock would stall.
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "uam.cli", "fly", "figure8", "--pacing", "realtime", "--speed", "2", "--out", str(out),
+    cmd = [sys.executable, "-m", "uam.cli", "fly", "figure8", "--pacing", pacing, "--speed", "2", "--out", str(out),
            "--instance", str(free_instance()), "--timeout", "200", *SHORT]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -115,10 +119,10 @@ def test_killing_the_controller_mid_flight_ends_in_failsafe_and_the_vehicle_land
         deadline = time.monotonic() + 60
         controller = None
         while time.monotonic() < deadline and controller is None:
-            controller = next((p for p, c in _children_of(proc.pid).items() if " controller " in f" {c} "), None)
+            controller = next((p for p, c in _children_of(proc.pid).items() if "uam.cli controller " in c), None)
             time.sleep(0.2)
         assert controller is not None, "controller process not found"
-        time.sleep(12.0)  # ~24 s of sim time at x2: in OFFBOARD, flying the figure-eight
+        time.sleep(wait_s)
         os.kill(controller, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=150)
     finally:
