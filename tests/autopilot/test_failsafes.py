@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import common as M
 
 from bridge.convert import vision_from_mocap
 from bridge.msgs import Keys, MocapSample, vehicle_name_for_instance
-from tests.autopilot.mav_client import MavClient
+from tests.support.mav import MavClient
 from tests.autopilot.sitl_proc import SitlProcess
 from uam.config import load_config
 from uam.config.links import ZenohConfig
@@ -125,7 +125,7 @@ def _switch_time(c: MavClient, since: int, mode_name: str, timeout: float) -> tu
 
 
 def c_mode(hb) -> str:
-    from tests.autopilot.mav_client import PX4_MODES
+    from tests.support.mav import PX4_MODES
 
     return PX4_MODES.get(hb.custom_mode, hex(hb.custom_mode))
 

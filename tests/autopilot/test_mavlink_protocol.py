@@ -15,7 +15,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from tests.autopilot.mav_client import MavClient, int_bits
+from tests.support.mav import MavClient, int_bits
 from tests.autopilot.sitl_proc import SitlProcess
 
 HOLD = (4 << 16) | (3 << 24)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from tests.autopilot.mav_client import MavClient
+from tests.support.mav import MavClient
 from tests.autopilot.sitl_proc import SitlProcess
 
 KEY = bytes(range(32))

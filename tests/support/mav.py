@@ -1,4 +1,4 @@
-"""A pymavlink client for a running `uam sitl`, with the autopilot's sim time.
+"""The MAVLink test client: a pymavlink peer of a running `uam sitl` (or bridge), with the autopilot's sim time.
 
 Every message is stamped on arrival with ``t_ms``: the autopilot's sim time
 (time_boot_ms of the newest time-stamped telemetry received so far), so tests
@@ -41,10 +41,14 @@ class MavClient:
     A reader thread drains the socket all the time (so the kernel buffer never overflows while a
     test sleeps) and keeps the last ``keep`` messages, each with its sim-time stamp."""
 
-    def __init__(self, port: int, sysid: int = 245, compid: int = 190, mode: str = "udpin", keep: int = 20000) -> None:
+    def __init__(self, port: int, sysid: int = 245, compid: int = 190, mode: str = "udpin", keep: int = 20000,
+                 signing_key: bytes | None = None, link_id: int = 0) -> None:
         url = f"udpin:127.0.0.1:{port}" if mode == "udpin" else f"udpout:127.0.0.1:{port}"
         self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid, dialect="common")
         self.mav = self.conn.mav
+        if signing_key is not None:
+            # pymavlink signs what we send and checks what we receive (unsigned frames are then dropped)
+            self.conn.setup_signing(signing_key, sign_outgoing=True, link_id=link_id)
         self.t_ms: int | None = None  # autopilot sim time, ms
         self.custom_mode: int | None = None
         self.armed: bool | None = None
