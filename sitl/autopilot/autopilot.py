@@ -383,6 +383,7 @@ class Autopilot:
         return {
             "links": {l.name: vars(l.counters).copy() for l in self.links},
             "rejected": dict(self.protocol.rejected),
+            "exceptions": dict(self.protocol.exceptions),  # handler bugs by message type, never refusals
             "param_rejected": self.params.rejected_sets,
         }
 

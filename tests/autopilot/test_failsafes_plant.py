@@ -138,7 +138,8 @@ def test_invalid_setpoints_rejected_state_kept(cfg_factory) -> None:
     for msg in bad_msgs:
         ap.protocol.handle(FakeLink(), msg, None)
         assert ap.offboard is good
-    assert sum(ap.protocol.rejected.values()) - before == len(bad_msgs)
+    assert sum(ap.protocol.rejected.values()) - before == len(bad_msgs)  # each one refused...
+    assert not ap.protocol.exceptions  # ...by a check, not by a handler raising
     loop.run(0.5)
     assert ap.commander.mode == cm.OFFBOARD
     assert math.dist(tuple(loop.plant.p), p) < 0.3

@@ -19,7 +19,7 @@ class _Link:
 
 def test_timesync_reply_at_boot_and_later(cfg_factory) -> None:
     """The reply is built with pymavlink's installed TIMESYNC constructor (2.4.50: tc1, ts1); an exception there
-    is swallowed and counted by Protocol.handle, so "no reply" is what a wrong call looks like."""
+    is caught and counted by Protocol.handle (``exceptions``), so "no reply" is what a wrong call looks like."""
     ap = Autopilot(cfg_factory("sitl.position_source=gps"), open_links=False)
     link = _Link()
     req = M.MAVLink_timesync_message(0, 123456789)
@@ -27,12 +27,41 @@ def test_timesync_reply_at_boot_and_later(cfg_factory) -> None:
     ap.t_us = 2_500_000
     ap.protocol.handle(link, req, None)
     ap.protocol.handle(link, M.MAVLink_timesync_message(5, 7), None)  # somebody's reply: not answered
-    assert [m.get_type() for m in link.sent] == ["TIMESYNC", "TIMESYNC"], ap.protocol.rejected
+    assert [m.get_type() for m in link.sent] == ["TIMESYNC", "TIMESYNC"], ap.protocol.exceptions
     assert link.sent[0].tc1 > 0 and link.sent[0].ts1 == 123456789
     assert link.sent[1].tc1 == 2_500_000_000 and link.sent[1].ts1 == 123456789
-    assert not any(k.startswith("exception") for k in ap.protocol.rejected)
+    assert not ap.protocol.exceptions and not ap.protocol.rejected
     # it packs (field ranges) as the link would send it
     link.sent[0].pack(M.MAVLink(None, 1, 1))
+
+
+def test_a_raising_handler_is_an_exception_not_a_refusal(cfg_factory, caplog) -> None:
+    """A handler bug is counted in ``exceptions`` (never in ``rejected``, SYS_STATUS errors_count4), its
+    traceback logged once per message type, announced once in a STATUSTEXT, and the total is what
+    NAMED_VALUE_INT "EXCEPTIONS" carries. The broken handler stands in for a bug; the rest is real."""
+    from sitl.autopilot.mavlink import streams
+
+    ap = Autopilot(cfg_factory("sitl.position_source=gps"), open_links=False)
+    link = _Link()
+
+    def broken(link, msg) -> None:
+        raise ZeroDivisionError("a bug")
+
+    ap.protocol._h[M.MAVLINK_MSG_ID_PING] = broken
+    ping = M.MAVLink_ping_message(1, 2, 0, 0)
+    with caplog.at_level("ERROR", logger="sitl.autopilot.mavlink.protocol"):
+        for _ in range(5):
+            ap.protocol.handle(link, ping, None)
+        ap.protocol.handle(link, M.MAVLink_timesync_message(0, 7), None)  # other handlers still work
+    assert ap.protocol.exceptions == {"PING": 5}
+    assert not ap.protocol.rejected and streams.sys_status(ap).errors_count4 == 0
+    tracebacks = [r for r in caplog.records if r.exc_info is not None]
+    assert len(tracebacks) == 1 and "PING" in tracebacks[0].getMessage()
+    assert [text for _, text in ap.commander.messages] == ["BUG ZeroDivisionError in PING"]
+    assert [m.get_type() for m in link.sent] == ["TIMESYNC"]
+    nv = streams.BUILDERS[M.MAVLINK_MSG_ID_NAMED_VALUE_INT](ap)
+    assert nv.name == "EXCEPTIONS" and nv.value == 5
+    assert ap.counters()["exceptions"] == {"PING": 5}
 
 
 def test_param_set_type_mismatch_refused(cfg_factory) -> None:

@@ -5,6 +5,12 @@ Every numeric input is checked before use: a NaN means "unset" only where
 MAVLink says so (unused command params, NAV_TAKEOFF altitude, yaw); any other
 non-finite or out-of-range value is refused, counted in ``rejected`` and leaves
 the vehicle state unchanged.
+
+A handler that raises is a bug, never a refusal: it is counted apart, in
+``exceptions`` (per message type), logged with its traceback the first time per
+message type (later ones are only counted, so a stream of bad frames cannot
+flood the log) and announced once per type in a STATUSTEXT; the total goes out
+as NAMED_VALUE_INT "EXCEPTIONS" (streams.handler_exceptions, on request).
 """
 
 from __future__ import annotations
@@ -44,7 +50,8 @@ def _finite(*xs: float) -> bool:
 class Protocol:
     def __init__(self, ap: "Autopilot") -> None:
         self.ap = ap
-        self.rejected: Counter[str] = Counter()
+        self.rejected: Counter[str] = Counter()  # input values refused (SYS_STATUS errors_count4)
+        self.exceptions: Counter[str] = Counter()  # handler bugs, by message type: never refusals
         self.handled: Counter[str] = Counter()
         self.vision_time_unusable = 0  # vision samples whose stamp is not on our clock: fused as current
         self._h = {
@@ -75,8 +82,16 @@ class Protocol:
         try:
             h(link, msg)
         except Exception as exc:  # noqa: BLE001 - no message may crash the autopilot
-            self.rejected[f"exception:{type(exc).__name__}"] += 1
-            self.ap.commander.say(cm.SEV_WARNING, f"msg {msg.get_type()} dropped: {type(exc).__name__}")
+            self._handler_failed(msg, exc)
+
+    def _handler_failed(self, msg, exc: Exception) -> None:
+        """A handler raised: a bug (a refusal returns, counted in ``rejected``), so counted apart and shown."""
+        mtype = msg.get_type()
+        self.exceptions[mtype] += 1
+        if self.exceptions[mtype] == 1:  # once per message type with the traceback; later ones only counted
+            log.error("handler of %s raised %s (a bug, not a refusal); further ones of this type are only counted "
+                      "(NAMED_VALUE_INT EXCEPTIONS)", mtype, type(exc).__name__, exc_info=exc)
+            self.ap.commander.say(cm.SEV_CRITICAL, f"BUG {type(exc).__name__} in {mtype}")
 
     def _for_me(self, msg, comp_field: str = "target_component") -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -150,6 +165,7 @@ class Protocol:
             return c.request_mode(cm.AUTO_LOITER, inp)
         if command == M.MAV_CMD_DO_FLIGHTTERMINATION:
             if not _finite(p[0]):
+                self.rejected["flight_termination"] += 1
                 return cm.DENIED
             if p[0] > 0.5:
                 c.kill = True
@@ -174,6 +190,7 @@ class Protocol:
             return cm.ACCEPTED if ok else cm.UNSUPPORTED
         if command == M.MAV_CMD_GET_MESSAGE_INTERVAL:
             if not _finite(p[0]) or not 0 <= p[0] < 2 ** 24:
+                self.rejected["message_interval"] += 1
                 return cm.DENIED
             mid = int(p[0])
             ap.pending_replies.append((link, M.MAVLink_message_interval_message(mid, ap.schedulers[link.name].get_interval(mid))))
@@ -189,6 +206,7 @@ class Protocol:
             return cm.ACCEPTED
         if command == M.MAV_CMD_DO_SET_HOME:
             if not _finite(p[0]):
+                self.rejected["set_home"] += 1
                 return cm.DENIED
             if p[0] == 1.0:
                 if not inp.pos_valid:
@@ -361,8 +379,10 @@ class Protocol:
         except ValueError:
             self.rejected["odometry"] += 1
             return
-        vel = None
-        if _finite(msg.vx, msg.vy, msg.vz):
+        vel = None  # NaN velocity: "unknown" (MAVLink), the pose is fused alone
+        if _finite(msg.vx, msg.vy, msg.vz) and max(abs(msg.vx), abs(msg.vy), abs(msg.vz)) > MAX_VEL_MPS:
+            self.rejected["odometry_vel"] += 1  # no vehicle of ours flies that fast: the pose alone
+        elif _finite(msg.vx, msg.vy, msg.vz):
             if msg.child_frame_id == M.MAV_FRAME_BODY_FRD:
                 vel = quat_rotate(qn, (msg.vx, msg.vy, msg.vz))
             elif msg.child_frame_id in (M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_FRD):

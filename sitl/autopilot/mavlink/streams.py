@@ -125,6 +125,7 @@ def sys_status(ap: "Autopilot"):
     drop_rate = int(10000 * drops / rx) if rx else 0
     # errors_count1..4 (autopilot-specific): frames dropped by framing/CRC, by signing (unsigned, bad
     # signature, replay), of which replays, and input values refused (commands, setpoints, parameters).
+    # Handler exceptions are no refusal and not in errors_count4: see handler_exceptions().
     framing = sum(c.rx_bad_crc + c.rx_malformed + c.rx_unknown_msg for c in cs)
     signing = sum(c.rx_unsigned_dropped + c.rx_bad_signature + c.rx_replay for c in cs)
     replay = sum(c.rx_replay for c in cs)
@@ -138,6 +139,13 @@ def sys_status(ap: "Autopilot"):
         errors_count3=min(replay, 65535), errors_count4=min(refused, 65535),
         onboard_control_sensors_present_extended=0, onboard_control_sensors_enabled_extended=0,
         onboard_control_sensors_health_extended=0)
+
+
+def handler_exceptions(ap: "Autopilot"):
+    """NAMED_VALUE_INT "EXCEPTIONS": MAVLink handlers that raised (bugs; refusals are errors_count4).
+
+    Not streamed by default; REQUEST_MESSAGE 252 or SET_MESSAGE_INTERVAL 252 on any link."""
+    return M.MAVLink_named_value_int_message(_ms(ap), b"EXCEPTIONS", sum(ap.protocol.exceptions.values()))
 
 
 def extended_sys_state(ap: "Autopilot"):
@@ -244,4 +252,5 @@ BUILDERS = {
     0: heartbeat, 1: sys_status, 245: extended_sys_state, 30: attitude, 31: attitude_quaternion,
     32: local_position_ned, 33: global_position_int, 24: gps_raw_int, 242: home_position,
     147: battery_status, 83: attitude_target, 74: vfr_hud, 2: system_time, 148: autopilot_version,
+    252: handler_exceptions,
 }
