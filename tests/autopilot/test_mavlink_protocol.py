@@ -3,7 +3,8 @@
 One sitl per module (per xdist worker) for the tests on the ground, one more for the flight
 under garbage. Observations come only from the wire: PARAM_VALUE, COMMAND_ACK, HEARTBEAT,
 SYS_STATUS (errors_comm = every dropped frame; errors_count1 = framing/CRC drops,
-errors_count4 = refused input values), LOCAL_POSITION_NED.
+errors_count4 = refused input values), NAMED_VALUE_INT EXCEPTIONS (handler bugs, never refusals),
+LOCAL_POSITION_NED. NaN/inf in every input message in three states: test_nan_over_the_wire.py.
 """
 
 from __future__ import annotations
@@ -117,6 +118,7 @@ def test_param_set_non_finite_or_out_of_range_never_stored(ground, bad) -> None:
     assert c.read_param("GF_ACTION") == gf
     assert c.read_param("COM_OF_LOSS_T") == pytest.approx(1.0)
     c.wait(lambda cl: cl.sys_status().errors_count4 >= refused0 + 3, 3.0, "refused sets counted")
+    assert _handler_exceptions(c) == 0, "refused by a check, not by a handler raising"
     assert sp.alive()
 
 
@@ -149,6 +151,15 @@ def test_request_message_and_message_interval(ground) -> None:
     rate = (len(got) - 1) / (span_ms * 1e-3)
     assert 40 <= rate <= 60, (len(got), span_ms)  # 50 Hz of sim time after the request
     assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 0).result == M.MAV_RESULT_ACCEPTED  # back to default
+
+
+def _handler_exceptions(c: MavClient) -> int:
+    """NAMED_VALUE_INT EXCEPTIONS, built after everything sent before the request was handled."""
+    since = c.mark()
+    assert c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_NAMED_VALUE_INT).result == M.MAV_RESULT_ACCEPTED
+    m = c.recv("NAMED_VALUE_INT", 2.0, cond=lambda m: m.name == "EXCEPTIONS", since=since)
+    assert m is not None, "no NAMED_VALUE_INT EXCEPTIONS"
+    return m.value
 
 
 def _interval_us(c: MavClient, mid: int) -> int:
@@ -197,6 +208,7 @@ def test_nan_inf_in_every_command_param_never_crash_never_stored(ground) -> None
     assert c.read_param("MIS_TAKEOFF_ALT") == alt0 and c.read_param("COM_OF_LOSS_T") == loss0
     assert c.armed is False and c.custom_mode == mode0
     assert c.sys_status().errors_count4 > refused0, "refused values are counted"
+    assert _handler_exceptions(c) == 0, "refused by a check, not by a handler raising"
 
 
 def test_ftp_nak_and_timesync_and_bridge_estimator(ground) -> None:
