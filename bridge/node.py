@@ -99,6 +99,28 @@ CAP_PARAM_ENCODE_C_CAST = 131072
 
 # message ids the bridge itself consumes from the FCU (everything else is only forwarded)
 _CONSUMED = {0, 1, 22, 31, 32, 33, 77, 111, 147, 148, 242, 245, 253}
+FLOAT32_MAX = 3.4028234663852886e38  # MAVLink's floats: a larger double cannot be packed (pymavlink raises)
+INT32_RANGE = (-(2 ** 31), 2 ** 31 - 1)
+
+
+def _f32(*xs: float) -> bool:
+    """Finite as MAVLink's float32 carries it (a finite double beyond FLOAT32_MAX is not)."""
+    return all(math.isfinite(x) and abs(x) <= FLOAT32_MAX for x in xs)
+
+
+def _param_request_error(req: ParamRequest) -> str | None:
+    """Why a ParamRequest cannot go to the FCU as PARAM_SET/PARAM_REQUEST_READ, or None."""
+    if not (req.name.isascii() and req.name.isprintable()):
+        return f"parameter name {req.name!r} is not printable ASCII"
+    if req.value is None:
+        return None
+    if not math.isfinite(req.value):
+        return f"parameter value {req.value!r} is not finite"
+    if req.is_int and not INT32_RANGE[0] <= round(req.value) <= INT32_RANGE[1]:
+        return f"parameter value {req.value!r} is outside INT32"
+    if not req.is_int and abs(req.value) > FLOAT32_MAX:
+        return f"parameter value {req.value!r} is outside REAL32 (infinite once sent)"
+    return None
 
 
 @dataclass
@@ -201,6 +223,7 @@ class BridgeNode:
         self._clock: Clock | None = None
         self._clock_at = 0.0
         self._statustext_chunks: dict[int, list[str]] = {}
+        self._failed_inputs: set[str] = set()  # Zenoh inputs / services whose exception was logged (once each)
         self.seq: collections.Counter[str] = collections.Counter()
         self.frames_to_fcu = 0
         self.fcu_last_seq_sent = -1  # MAVLink seq of the bridge's own last frame to the FCU
@@ -265,7 +288,8 @@ class BridgeNode:
             ("fcu_cmd_param", ParamRequest, self._svc_param),
             ("fcu_cmd_offboard", OffboardRequest, self._svc_offboard),
         ):
-            self.services[topic] = DeferredServiceServer(session, k.key(topic), cls, handler, self.wakeup)
+            self.services[topic] = DeferredServiceServer(session, k.key(topic), cls,
+                                                         self._guarded_service(topic, handler), self.wakeup)
 
     def _publish(self, topic: str, msg_cls: type, **fields: Any) -> None:
         pub = self.pubs.get(topic)
@@ -829,38 +853,79 @@ class BridgeNode:
         pending_sp = None  # of several queued setpoints only the newest valid one is sent...
         for name, msg in self.inbox.drain():
             if name == "setpoint_attitude":
-                fields = self._check_setpoint(msg, now)
+                fields = self._guard(name, self._check_setpoint, msg, now)
                 if fields is not None:
                     if pending_sp is not None:
                         self.c["setpoint_superseded"] += 1
                     pending_sp = fields
                 continue
             if pending_sp is not None:  # ...but always before anything that arrived after it
-                self._send_setpoint(pending_sp, now)
+                self._guard("setpoint_attitude", self._send_setpoint, pending_sp, now)
                 pending_sp = None
-            if name == "mocap":
-                self._on_mocap(msg, now)
-            elif name == "clock":
-                first = self._clock is None
-                self._clock = msg
-                self._clock_at = now
-                if self.lockstep:
-                    self._ticks.append((msg.t_us, msg.fcu_last_seq))
-                    if first:
-                        # What we published before the clock started may have reached a
-                        # participant or not (Zenoh does not deliver to late joiners); every
-                        # participant is subscribed now, so say the FCU state again.
-                        self._publish_state()
-            elif name == "lockstep_ack":
-                self._on_ack(msg)
-                self._lockstep_acks()
+            self._guard(name, self._on_zenoh_input, name, msg, now)
         if pending_sp is not None:
-            self._send_setpoint(pending_sp, now)
+            self._guard("setpoint_attitude", self._send_setpoint, pending_sp, now)
         t_us = self.t_us()
         for svc in self.services.values():
             svc.serve_pending(t_us)
         if self.lockstep:
             self._lockstep_acks()
+
+    def _on_zenoh_input(self, name: str, msg: Any, now: float) -> None:
+        """One mocap sample, clock tick or lockstep ack, in arrival order (setpoints: _on_zenoh)."""
+        if name == "mocap":
+            self._on_mocap(msg, now)
+        elif name == "clock":
+            if not (math.isfinite(msg.speed_factor) and msg.speed_factor >= 0.0):
+                # every stamp and age check extrapolates with it (_run_now_us): the last good clock stays
+                self.c["clock_invalid"] += 1
+                if self.c["clock_invalid"] == 1:
+                    log.warning("clock t_us=%d refused: speed_factor %r (counted as clock_invalid)",
+                                msg.t_us, msg.speed_factor)
+                return
+            first = self._clock is None
+            self._clock = msg
+            self._clock_at = now
+            if self.lockstep:
+                self._ticks.append((msg.t_us, msg.fcu_last_seq))
+                if first:
+                    # What we published before the clock started may have reached a
+                    # participant or not (Zenoh does not deliver to late joiners); every
+                    # participant is subscribed now, so say the FCU state again.
+                    self._publish_state()
+        elif name == "lockstep_ack":
+            self._on_ack(msg)
+            self._lockstep_acks()
+
+    def _guard(self, name: str, fn: Any, *args: Any) -> Any:
+        """fn(*args) for one Zenoh input; an exception there is a bug, not a refusal: counted
+        (zenoh_input_exceptions), its traceback logged once per input, never raised into the loop or
+        a Zenoh thread (the sample is dropped; None returned)."""
+        try:
+            return fn(*args)
+        except Exception:
+            self.c["zenoh_input_exceptions"] += 1
+            if name not in self._failed_inputs:
+                self._failed_inputs.add(name)
+                log.exception("%s: handling raised (a bug, not a refusal); further ones only counted "
+                              "(zenoh_input_exceptions)", name)
+            return None
+
+    def _guarded_service(self, topic: str, handler: Any) -> Any:
+        """The service handler; an exception there is counted (service_exceptions), its traceback logged
+        once per service, and the request answered ERROR with the reason."""
+        def serve(req: Any, pending: Any) -> None:
+            try:
+                handler(req, pending)
+            except Exception as exc:
+                self.c["service_exceptions"] += 1
+                if topic not in self._failed_inputs:
+                    self._failed_inputs.add(topic)
+                    log.exception("%s: handler raised (a bug); further ones only counted (service_exceptions)",
+                                  topic)
+                if not pending.answered:
+                    self._reply(pending, StepResult(ServiceResult.ERROR, f"internal error: {exc!r}"))
+        return serve
 
     def _on_ack(self, ack: LockstepAck) -> None:
         if ack.node == "bridge":
@@ -893,11 +958,11 @@ class BridgeNode:
         self._lock held and nothing queued before it: the same checks and sends as the loop."""
         now = time.monotonic()
         if name == "setpoint_attitude":
-            fields = self._check_setpoint(msg, now)
+            fields = self._guard(name, self._check_setpoint, msg, now)
             if fields is not None:
-                self._send_setpoint(fields, now)
+                self._guard(name, self._send_setpoint, fields, now)
         else:
-            self._on_mocap(msg, now)
+            self._guard(name, self._on_mocap, msg, now)
         # The loop sleeps in select() with a deadline and fd sets computed before this sample:
         # wake it if what we did needs an earlier timer (the watchdog re-armed) or a write
         # (a stream endpoint buffered what it could not send at once).
@@ -960,6 +1025,9 @@ class BridgeNode:
         except convert.NonFiniteError:
             self.c["setpoint_nonfinite"] += 1
             return None
+        if not _f32(*f.q_ned_frd_wxyz, *f.body_rates_frd, f.thrust):  # finite, but infinite as a float32
+            self.c["setpoint_nonfinite"] += 1
+            return None
         self._last_sp_t_us = sp.t_us
         return f
 
@@ -1003,6 +1071,9 @@ class BridgeNode:
         try:
             v = convert.vision_from_mocap(m, b.vision_position_std_m, b.vision_angle_std_rad, b.vision_velocity_std_mps)
         except convert.NonFiniteError:
+            self.c["mocap_nonfinite"] += 1
+            return
+        if not _f32(*v.pos_ned, *v.vel_frd):  # finite, but infinite as a float32 (residual_m is not sent)
             self.c["mocap_nonfinite"] += 1
             return
         self._last_mocap_t_us = m.t_us
@@ -1112,9 +1183,10 @@ class BridgeNode:
         self._start(pending, self._set_mode_op("AUTO.LOITER"))
 
     def _svc_param(self, req: ParamRequest, pending: Any) -> None:
-        if req.value is None:
+        why = _param_request_error(req)  # refused here: what cannot be packed would fail every resend
+        if why is not None:
+            self._reply(pending, StepResult(ServiceResult.ERROR, why))
+        elif req.value is None:
             self._start(pending, self._one(GetParam(req.name)))
-        elif not math.isfinite(req.value):
-            self._reply(pending, StepResult(ServiceResult.ERROR, f"parameter value {req.value!r} is not finite"))
         else:
             self._start(pending, self._one(SetParam(req.name, req.value, req.is_int)))
