@@ -67,6 +67,7 @@ class NodeCounters:
     acks: int = 0
     bad_acks: int = 0  # lockstep acks from followed nodes stamped impossibly far ahead, ignored
     future_stamped: int = 0  # references/engage requests stamped ahead of the clock, held to the next tick
+    exceptions: int = 0  # handling an input raised: a bug, not a refusal (the input dropped, logged once per input)
 
 
 class ControllerNode:
@@ -92,7 +93,7 @@ class ControllerNode:
         if self.follow:
             self._inbox.subscribe("ack", keys.lockstep_ack, LockstepAck)
         self._engage = DeferredServiceServer(session, keys.controller_engage, ControllerEngageRequest,
-                                             lambda req, pending: self._defer(req.t_us, (req, pending.reply)), wakeup=w)
+                                             self._on_engage_request, wakeup=w)
         self._setpoint_pub = TypedPublisher(session, keys.setpoint_attitude, AttitudeSetpoint, lossless=lockstep)
         self._status_pub = TypedPublisher(session, keys.controller_status, ControllerStatus, lossless=lockstep)
         self._ack_pub = TypedPublisher(session, keys.lockstep_ack, LockstepAck, lossless=lockstep)
@@ -111,6 +112,7 @@ class ControllerNode:
         self._deferred: collections.deque[tuple[int, object]] = collections.deque()  # (t_us, reference or engage)
         self._blocked_since: float | None = None
         self._dropped: set[str] = set()  # followed nodes gone quiet for FOLLOW_LOST_S, followed again once they catch up
+        self._failed: set[str] = set()  # inputs whose exception was logged (once each)
 
     # ---------------------------------------------------------------- loop
     def spin_once(self, timeout_s: float) -> int:
@@ -130,28 +132,52 @@ class ControllerNode:
         # it covers has been handled, and staleness is judged against the
         # clock as it was when the sample arrived.
         for name, msg in self._inbox.drain():
-            if name in ("mocap", "joints", "clock"):
-                if name == "clock":
-                    self._clock_seen_us = max(self._clock_seen_us, msg.t_us)  # type: ignore[union-attr]
-                if self.lockstep:
-                    self._held.append((name, msg))
-                else:
-                    handled += self._handle_sitl(name, msg)
-            elif name == "attitude":
-                self._attitudes.append(msg)  # type: ignore[arg-type]
-            elif name == "reference":
-                self._defer(msg.t_us, msg)  # type: ignore[union-attr]
-            elif name == "ack":
-                self._on_ack(msg)  # type: ignore[arg-type]
+            handled += self._guard(name, self._on_input, name, msg) or 0
         if self.lockstep:
             self._engage.serve_pending(self._clock_t_us)  # after the inbox: a reference sent before stays before
             # The sitl's messages in their order, each tick once the followed nodes acked the previous one.
             while self._held and self._gate_open():
                 name, msg = self._held.popleft()
-                handled += self._handle_sitl(name, msg)
+                handled += self._guard(name, self._handle_sitl, name, msg) or 0
             self._check_followed()
-        self._apply_deferred()
+        self._guard("reference/engage", self._apply_deferred)
         return handled
+
+    def _on_input(self, name: str, msg) -> int:
+        if name in ("mocap", "joints", "clock"):
+            if name == "clock":
+                self._clock_seen_us = max(self._clock_seen_us, msg.t_us)  # type: ignore[union-attr]
+            if self.lockstep:
+                self._held.append((name, msg))
+                return 0
+            return self._handle_sitl(name, msg)
+        if name == "attitude":
+            self._attitudes.append(msg)  # type: ignore[arg-type]
+        elif name == "reference":
+            self._defer(msg.t_us, msg)  # type: ignore[union-attr]
+        elif name == "ack":
+            self._on_ack(msg)  # type: ignore[arg-type]
+        return 0
+
+    def _guard(self, name: str, fn, *args):
+        """fn(*args) for one input; an exception is a bug, not a refusal: counted, its traceback logged
+        once per input, the input dropped (None returned), the loop goes on. A sample that cannot be used
+        never raises: it is refused and counted (ControllerStatus)."""
+        try:
+            return fn(*args)
+        except Exception:
+            self.counters.exceptions += 1
+            if name not in self._failed:
+                self._failed.add(name)
+                log.exception("%s: handling raised (a bug, not a refusal); further ones only counted", name)
+            return None
+
+    def _on_engage_request(self, req: ControllerEngageRequest, pending) -> None:
+        try:
+            self._defer(req.t_us, (req, pending.reply))
+        except Exception:
+            self.counters.exceptions += 1
+            raise  # DeferredServiceServer answers ERROR with the reason and logs the traceback
 
     def _handle_sitl(self, name: str, msg) -> int:
         if name == "mocap":

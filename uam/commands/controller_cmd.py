@@ -46,9 +46,9 @@ def main(cfg: UamConfig, kind: str, instance: int, lockstep: bool, stop: threadi
                 node.spin_once(0.1)
         finally:
             c = node.counters
-            log.info("setpoints %d, refused %d, invalid %d, stale mocap %d, stale joints %d, decode errors %d",
-                     c.setpoints, c.refused, c.skipped_invalid, c.skipped_stale_mocap, c.skipped_stale_joints,
-                     node.decode_errors())
+            log.info("setpoints %d, refused %d, invalid %d, stale mocap %d, stale joints %d, decode errors %d, "
+                     "input exceptions %d", c.setpoints, c.refused, c.skipped_invalid, c.skipped_stale_mocap,
+                     c.skipped_stale_joints, node.decode_errors(), c.exceptions)
             node.close()
     return 0
 

@@ -188,15 +188,22 @@ def run(args: argparse.Namespace) -> int:
                 owed_frames.setdefault(ack.t_us, {})[ack.node] = (ack.mavlink_sysid, ack.mavlink_compid,
                                                                    ack.mavlink_last_seq)
 
+        input_exceptions: dict[str, int] = {}  # a handler raising is a bug, not a refusal: counted, logged once
+
         def drain_inputs() -> None:
             assert runner is not None
             for name, msg in inbox.drain():
-                if name == "joints":
-                    runner.handle_joint_command(msg)  # type: ignore[arg-type]
-                elif name == "gripper":
-                    runner.handle_gripper_command(msg)  # type: ignore[arg-type]
-                else:
-                    on_ack(msg)  # type: ignore[arg-type]
+                try:
+                    if name == "joints":
+                        runner.handle_joint_command(msg)  # type: ignore[arg-type]
+                    elif name == "gripper":
+                        runner.handle_gripper_command(msg)  # type: ignore[arg-type]
+                    else:
+                        on_ack(msg)  # type: ignore[arg-type]
+                except Exception:
+                    input_exceptions[name] = input_exceptions.get(name, 0) + 1
+                    if input_exceptions[name] == 1:
+                        log.exception("%s: handling raised (a bug, not a refusal); further ones only counted", name)
 
         lockstep_rx_grace = [0]
         lockstep = bool(wait_nodes) and pacing == Pacing.LOCKSTEP
@@ -352,9 +359,11 @@ def run(args: argparse.Namespace) -> int:
             for pub in (pub_mocap, pub_joints, pub_clock, pub_status):
                 pub.undeclare()
             if runner is not None:
-                log.info("sitl stopped at t=%.3f s; rejected commands %d, decode errors %d, lockstep rx grace used %d",
-                         runner.t_us * 1e-6, runner.rejected_commands, inbox.total_decode_errors(),
-                         lockstep_rx_grace[0])
+                exc = getattr(autopilot, "protocol", None)
+                log.info("sitl stopped at t=%.3f s; rejected commands %d, decode errors %d, input exceptions %d, "
+                         "MAVLink handler exceptions %d, lockstep rx grace used %d", runner.t_us * 1e-6,
+                         runner.rejected_commands, inbox.total_decode_errors(), sum(input_exceptions.values()),
+                         sum(exc.exceptions.values()) if exc is not None else 0, lockstep_rx_grace[0])
                 runner.close()
             if gate_stats.gates:
                 log.info("lockstep: %s; ignored acks %d", gate_stats.summary(), bad_acks[0])
