@@ -47,11 +47,11 @@ MAX_POS_M = 10_000.0
 MAX_VEL_MPS = 30.0
 HOVER_ALT_M = 1.5
 # Bounds on the autopilot's own estimate (truth is not on the wire), GPS noise off (see _start).
-# Measured (4 runs): the 6 s of quiet hover before the sweep max tilt 0.73-0.74 deg, max 5.1 cm off
-# the hover point (wind gusts); the sweep (~10 s, the vehicle flown by the accepted setpoint
-# variants alone, velocity-only and attitude-only ones among them) and 3 s after it 0.92-1.04 deg,
-# 9.2-10.4 cm; on the ground 0.26 deg and 1-3 mm. The bounds are 2.5-3 times those; a NaN that
-# reached the controllers gives NaN or a fall, far outside them.
+# Measured (6 runs, two at load average 12 on 2 cores): the 6 s of quiet hover before the sweep max
+# tilt 0.73-0.74 deg, max 5.1 cm off the hover point (wind gusts); the sweep (10-12.5 s, the vehicle
+# flown by the accepted setpoint variants alone, velocity-only and attitude-only ones among them)
+# and 3 s after it 0.92-1.11 deg, 9.2-11.0 cm; on the ground 0.26 deg and 1-3 mm. The bounds are
+# 2.3-3 times those; a NaN that reached the controllers gives NaN or a fall, far outside them.
 MAX_TILT_DEG = 3.0
 MAX_OFF_HOVER_M = 0.25
 ON_GROUND_MAX_TILT_DEG = 2.0
@@ -455,7 +455,7 @@ def test_nan_inf_over_the_wire_disarmed() -> None:
     sp, c = _start()
     try:
         pos0, q0 = _pose(c)
-        thrust0 = c.read_param("MPC_THR_HOVER")
+        thrust0 = c.read_param("MPC_THR_HOVER", timeout=5.0)
         since = c.mark()
         _sweep(c, "disarmed", pos0, q0, thrust0)
         tilt, off = _check_window(c, since, False, LOITER, pos0, ON_GROUND_MAX_TILT_DEG, ON_GROUND_MAX_OFF_M)
@@ -469,12 +469,12 @@ def test_nan_inf_over_the_wire_disarmed() -> None:
 def test_nan_inf_over_the_wire_armed_on_the_ground() -> None:
     sp, c = _start()
     try:
-        assert c.set_param("COM_DISARM_PRFLT", -1.0) is not None  # no auto-disarm while the sweep runs
+        assert c.set_param("COM_DISARM_PRFLT", -1.0, timeout=5.0) is not None  # no auto-disarm during the sweep
         since = c.mark()
-        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-        assert c.recv("HEARTBEAT", 2.0, cond=lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, since=since)
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=5.0).result == M.MAV_RESULT_ACCEPTED
+        assert c.recv("HEARTBEAT", 5.0, cond=lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, since=since)
         pos0, q0 = _pose(c)
-        thrust0 = c.read_param("MPC_THR_HOVER")
+        thrust0 = c.read_param("MPC_THR_HOVER", timeout=5.0)
         since = c.mark()
         _sweep(c, "armed", pos0, q0, thrust0)
         tilt, off = _check_window(c, since, True, LOITER, pos0, ON_GROUND_MAX_TILT_DEG, ON_GROUND_MAX_OFF_M)
@@ -517,17 +517,18 @@ def test_nan_inf_over_the_wire_hovering_in_offboard() -> None:
     sp, c = _start()
     stream = None
     try:
-        assert c.set_param("MIS_TAKEOFF_ALT", HOVER_ALT_M) is not None
-        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-        assert c.command(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7)).result == M.MAV_RESULT_ACCEPTED
+        assert c.set_param("MIS_TAKEOFF_ALT", HOVER_ALT_M, timeout=5.0) is not None
+        assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=5.0).result == M.MAV_RESULT_ACCEPTED
+        assert c.command(M.MAV_CMD_NAV_TAKEOFF, *([math.nan] * 7), timeout=5.0).result == M.MAV_RESULT_ACCEPTED
         c.wait(lambda cl: cl.mode == "AUTO.LOITER" and cl.landed_state == M.MAV_LANDED_STATE_IN_AIR, 30.0,
                "hold after takeoff")
         wait_until(lambda: (lp := c.recv("LOCAL_POSITION_NED", 1.0)) is not None
                    and math.hypot(lp.vx, lp.vy, lp.vz) < 0.05, 20.0, "the hold settled (speed < 5 cm/s)")
         hover, q0 = _pose(c)
         stream = HoverStream(c, hover, _euler(q0)[2])
-        wait_until(lambda: c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0).result
-                   == M.MAV_RESULT_ACCEPTED, 10.0, "OFFBOARD accepted (the stream needs > 2 Hz for 0.5 s)")
+        wait_until(lambda: (a := c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, 0,
+                                           timeout=5.0)) is not None and a.result == M.MAV_RESULT_ACCEPTED,
+                   10.0, "OFFBOARD accepted (the stream needs > 2 Hz for 0.5 s)")
         c.wait(lambda cl: cl.mode == "OFFBOARD", 5.0, "OFFBOARD")
         # a quiet hover first: the figures the bounds are set from
         quiet = c.mark()
@@ -535,8 +536,8 @@ def test_nan_inf_over_the_wire_hovering_in_offboard() -> None:
         tilt_q, off_q = _check_window(c, quiet, True, OFFBOARD, hover, MAX_TILT_DEG, MAX_OFF_HOVER_M)
         _, q0 = _pose(c)
         thrust0 = statistics.fmean(a.thrust for a in c.messages_since(quiet, "ATTITUDE_TARGET"))  # what hovers
-        assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE_TARGET, 2000).result \
-            == M.MAV_RESULT_ACCEPTED  # 500 Hz: each setpoint variant's control step is seen (send_acting)
+        assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE_TARGET, 2000,
+                         timeout=5.0).result == M.MAV_RESULT_ACCEPTED  # 500 Hz: each setpoint variant's control step is seen (send_acting)
         since = c.mark()
         t0_ms = c.t_ms
         _sweep(c, "flight", hover, q0, thrust0, stream)

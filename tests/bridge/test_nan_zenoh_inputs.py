@@ -65,19 +65,13 @@ def _finite(*xs: float) -> bool:
 
 
 def _counters(sess, pred, what: str) -> dict:
-    """The first bridge/status whose counters satisfy pred (counters only grow: a later one will)."""
+    """The counters of the first bridge/status that satisfies pred (counters only grow: a later one will)."""
     col = Collector(sess, K.bridge_status, BridgeStatus)
-    last: list[dict] = [{}]
-
-    def ok():
-        with col._lock:
-            items = list(col.items)
-        if items:
-            last[0] = items[-1].counters()
-        return next((m.counters() for m in items if pred(m.counters())), None)
-
     try:
-        return wait_until(ok, 10.0, what, detail=lambda: {k: v for k, v in last[0].items() if v})
+        return col.wait(lambda m: pred(m.counters()), 10.0).counters()
+    except AssertionError:
+        last = col.items[-1].counters() if col.items else {}
+        raise AssertionError(f"{what}: the last bridge/status: {({k: v for k, v in last.items() if v})}") from None
     finally:
         col.undeclare()
 
@@ -174,7 +168,8 @@ def test_nan_inf_in_every_stream_refused_counted_and_never_sent(stack, sets) -> 
     for m in bad_sp:
         pubs[K.setpoint_attitude].put(encode(m))
     pubs[K.setpoint_attitude].put(encode(_setpoint(3_000, thrust=33.0)))
-    fcu.wait_for(lambda o: o.get("rx") == "SET_ATTITUDE_TARGET" and abs(o["thrust"] - _thrust_norm(33.0)) < 1e-6,
+    marker = _thrust_norm(33.0)
+    fcu.wait_for(lambda o: o.get("rx") == "SET_ATTITUDE_TARGET" and abs(o["thrust"] - marker) < 1e-6,
                  10, "the marker setpoint at the FCU")
     # mocap: samples 20 ms apart (the 50 Hz vision rate: none decimated), each bad one in its own slot
     t = 1_000_000
