@@ -7,16 +7,18 @@ import sys
 import time
 
 import pytest
+import zenoh
 
 from bridge.msgs import Keys, MocapSample, ServiceResult, TakeoffRequest
-from tests.ports import free_tcp_port
+from tests.support.ports import free_port
+from tests.support.wait import wait_queryable, wait_until
 from uam.config.links import ZenohConfig
 from uam.transport import Mailbox, call_service, open_session
 
 
 @pytest.fixture()
 def peer():
-    port = free_tcp_port()
+    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "tests.zenoh_peer", f"tcp/127.0.0.1:{port}"],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
@@ -30,25 +32,16 @@ def peer():
     assert proc.returncode == 0  # the peer closed its session and exited cleanly
 
 
-def _wait(pred, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def test_mailbox_receives_typed_samples_and_counts_garbage(peer):
     proc, port = peer
     keys = Keys("peer1")
     with open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as session:
         box = Mailbox(session, keys.mocap, MocapSample, capacity=1000)
-        time.sleep(0.5)  # let the subscription propagate (Zenoh has no late-joiner delivery)
-        proc.stdin.write("pub 50\n")
+        proc.stdin.write("pub 50\n")  # the peer publishes once our subscriber matches its publishers
         proc.stdin.flush()
         assert proc.stdout.readline().strip() == "PUBLISHED"
-        assert _wait(lambda: box.received >= 51)
+        wait_until(lambda: box.received >= 51, 10.0, "50 samples and the garbage payload published after them",
+                   detail=lambda: f"received {box.received}")
         got = box.drain()
         assert [m.seq for m in got] == list(range(50))
         assert got[7].pos_enu_m == (7.0, 0.0, 1.0)
@@ -60,7 +53,7 @@ def test_services_reply_ok_denied_error_and_timeout(peer):
     _, port = peer
     keys = Keys("peer1")
     with open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as session:
-        time.sleep(0.5)
+        wait_queryable(session, keys.fcu_cmd_takeoff)
         ok = call_service(session, keys.fcu_cmd_takeoff, TakeoffRequest(t_us=1, seq=1, altitude_m=2.5), timeout_s=2.0)
         assert ok.result is ServiceResult.OK and ok.value == 2.5
         denied = call_service(session, keys.fcu_cmd_takeoff, TakeoffRequest(t_us=1, seq=2, altitude_m=-1.0), timeout_s=2.0)
@@ -70,47 +63,78 @@ def test_services_reply_ok_denied_error_and_timeout(peer):
             t_us=0, seq=0, pos_enu_m=(0.0, 0.0, 0.0), vel_enu_mps=(0.0, 0.0, 0.0),
             q_enu_flu_wxyz=(1.0, 0.0, 0.0, 0.0), valid=True), timeout_s=2.0)
         assert wrong.result is ServiceResult.ERROR and "TakeoffRequest" in wrong.reason
+        # Nobody serves the key: TIMEOUT at once, and the reason says so (not "no reply within").
+        unserved = call_service(session, keys.fcu_cmd_hold, TakeoffRequest(t_us=1, seq=3, altitude_m=1.0), timeout_s=30.0)
+        assert unserved.result is ServiceResult.TIMEOUT and "nothing serves this key" in unserved.reason
+        # A server that never answers: TIMEOUT after timeout_s, not after Zenoh's default (10 s) or never.
+        wait_queryable(session, keys.fcu_cmd_land)
         t0 = time.monotonic()
-        none = call_service(session, keys.fcu_cmd_land, TakeoffRequest(t_us=1, seq=3, altitude_m=1.0), timeout_s=2.0)
-        assert none.result is ServiceResult.TIMEOUT
-        assert time.monotonic() - t0 < 2.5
+        silent = call_service(session, keys.fcu_cmd_land, TakeoffRequest(t_us=1, seq=4, altitude_m=1.0), timeout_s=1.0)
+        waited_s = time.monotonic() - t0
+        assert silent.result is ServiceResult.TIMEOUT and "no reply within 1.00 s" in silent.reason, silent.reason
+        assert waited_s < 8.0, waited_s  # a failure bound only: far below the 10 s default it must not fall back to
 
 
-@pytest.mark.parametrize("a_low,b_low", [(False, False), (True, True), (True, False)])
-def test_lowlatency_knob_is_negotiated_and_cannot_fragment(a_low, b_low):
+@pytest.mark.parametrize("a_low,b_low", [(False, False), (True, True), (True, False), (False, True)])
+def test_lowlatency_knob_is_negotiated_only_when_both_ends_ask(a_low, b_low):
     """ZenohConfig.lowlatency (off by default): the LowLatency transport is used only when both
-    ends ask for it, and then a message larger than one batch (64 KiB) is NOT delivered (no
-    fragmentation, zenoh 1.x). The reason the knob is opt-in (docs/bridge.md "Latency")."""
+    ends ask for it. It cannot fragment (zenoh 1.x): a message larger than one batch reaches the
+    receiver as an invalid batch, and the receiver closes the whole transport (measured, zenoh
+    1.10.2 debug log: "Batch len is invalid ... negotiated max len is 49152"); the connecting end
+    opens a new one, and puts in between are lost. The reason the knob is opt-in (docs/bridge.md
+    "Latency").
+
+    The observable of the negotiation, free of scheduling: a BLOCK-congestion-control publisher
+    (never drops for a full queue) puts 100 B, then 200 KB, then markers until one arrives. One
+    publisher, one reliable link: once a marker is in, the 200 KB is in too unless the transport
+    refused it, and a transport closed by it has shown up as a liveliness DELETE of the sender's
+    token (the same ordered path: the close precedes the new transport the marker came by)."""
     from uam.transport import zenoh_config_dict
 
     assert "transport" not in zenoh_config_dict(ZenohConfig())
     assert zenoh_config_dict(ZenohConfig(lowlatency=True))["transport"] == {
         "unicast": {"lowlatency": True, "qos": {"enabled": False}}}
-    port = free_tcp_port()
-    got: list[int] = []
+    negotiated = a_low and b_low
+    port = free_port()
+    key = "uam/test/lowlatency"
+    sizes: list[int] = []
+    token_kinds: list[zenoh.SampleKind] = []
     with open_session(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",), lowlatency=a_low)) as a, \
             open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",), lowlatency=b_low)) as b:
-        sub = a.declare_subscriber("uam/test/lowlatency", lambda s: got.append(len(s.payload.to_bytes())))
-        pub = b.declare_publisher("uam/test/lowlatency")
-        assert _wait(lambda: pub.matching_status.matching)
+        sub = a.declare_subscriber(key, lambda s: sizes.append(len(s.payload.to_bytes())))
+        alive = a.liveliness().declare_subscriber(key + "/sender", lambda s: token_kinds.append(s.kind))
+        token = b.liveliness().declare_token(key + "/sender")
+        pub = b.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        wait_until(lambda: pub.matching_status.matching and token_kinds, 10.0, "the subscriber and the token known")
         pub.put(b"x" * 100)
         pub.put(b"y" * 200_000)
-        time.sleep(0.3)  # (measured: with lowlatency, a put right after the oversize one is lost too)
-        pub.put(b"z" * 10)
-        assert _wait(lambda: 10 in got)
-        time.sleep(0.2)
-        sub.undeclare()
-        pub.undeclare()
-    assert got == ([100, 10] if (a_low and b_low) else [100, 200_000, 10])
+
+        def marker_arrived() -> bool:
+            if 10 in sizes:
+                return True
+            pub.put(b"z" * 10)  # again each poll: with lowlatency the first ones fall in the reconnection gap
+            return False
+
+        wait_until(marker_arrived, 20.0, "a marker put after the 200 KB message",
+                   detail=lambda: f"sizes {sizes[:5]}, token {token_kinds}")
+        kinds = list(token_kinds)  # before undeclaring the token, whose own DELETE would follow
+        for entity in (pub, token, alive, sub):
+            entity.undeclare()
+    first_marker = sizes.index(10)
+    assert sizes[0] == 100
+    if negotiated:
+        assert 200_000 not in sizes, "lowlatency on both ends: an oversize message is never delivered"
+        assert kinds[:2] == [zenoh.SampleKind.PUT, zenoh.SampleKind.DELETE], kinds  # the transport was closed
+    else:
+        assert sizes[:first_marker] == [100, 200_000], "not negotiated: fragmented and delivered, in order"
+        assert kinds == [zenoh.SampleKind.PUT], "not negotiated: the transport stays up"
 
 
 def test_lossless_publishers_block_instead_of_dropping():
-    import zenoh
-
     from bridge.msgs import LockstepAck
     from uam.transport import TypedPublisher
 
-    with open_session(ZenohConfig(listen=(f"tcp/127.0.0.1:{free_tcp_port()}",))) as session:
+    with open_session(ZenohConfig(listen=(f"tcp/127.0.0.1:{free_port()}",))) as session:
         keys = Keys("peer1")
         lossless = TypedPublisher(session, keys.lockstep_ack, LockstepAck, lossless=True)
         streaming = TypedPublisher(session, keys.mocap, MocapSample)

@@ -234,7 +234,10 @@ def call_service(session: zenoh.Session, key: str, request: Message, timeout_s: 
     replies = session.get(key, payload=encode(request), timeout=timeout_s)
     for reply in replies:
         if reply.ok is None:
-            return ServiceReply(t_us=0, seq=0, result=ServiceResult.ERROR, reason=f"{key}: error reply {reply.err}")
+            err = reply.err.payload.to_bytes().decode(errors="replace") if reply.err is not None else ""
+            if err == "Timeout" and time.monotonic() - t0 + 0.05 >= timeout_s:
+                break  # zenoh's own error reply when a queryable did not answer within timeout_s
+            return ServiceReply(t_us=0, seq=0, result=ServiceResult.ERROR, reason=f"{key}: error reply {err!r}")
         try:
             return decode(ServiceReply, reply.ok.payload.to_bytes())
         except MessageDecodeError as exc:
