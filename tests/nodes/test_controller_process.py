@@ -16,7 +16,9 @@ from bridge.msgs import (
     ArmJointState, AttitudeSetpoint, Clock, ControllerEngageRequest, ControllerStatus, FcuAttitude, JointState, Keys,
     LockstepAck, MocapSample, Pacing, ReferenceKind, ReferenceTrajectory, ServiceResult,
 )
-from tests.ports import free_tcp_port
+from controller.node import FOLLOW_LOST_S
+from tests.support.ports import free_port
+from tests.support.wait import wait_matched, wait_queryable, wait_until
 from uam.config.links import ZenohConfig
 from uam.transport import Mailbox, TypedPublisher, call_service, open_session
 
@@ -25,7 +27,7 @@ VEHICLE = "ctl-test"
 
 @pytest.fixture()
 def controller_proc():
-    port = free_tcp_port()
+    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "dnn-rise",
          "--set", f"vehicle.name={VEHICLE}", "--set", f"zenoh.listen=[tcp/127.0.0.1:{port}]"],
@@ -47,15 +49,6 @@ def mocap(t_us: int, z: float = 0.98, valid: bool = True) -> MocapSample:
                        q_enu_flu_wxyz=(1.0, 0.0, 0.0, 0.0), valid=valid)
 
 
-def wait_for(pred, timeout_s=5.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return False
-
-
 def test_controller_process_end_to_end(controller_proc):
     proc, port = controller_proc
     keys = Keys(VEHICLE)
@@ -72,16 +65,19 @@ def test_controller_process_end_to_end(controller_proc):
             tick_acks.extend(a.t_us for a in acks.drain() if a.t_us > 0)
             return len(tick_acks) >= n
 
-        # Engaging before a reference exists is refused with a reason (and proves the node is up).
+        # Engaging before a reference exists is refused with a reason.
         def engage_reply():
-            return call_service(s, keys.controller_engage, ControllerEngageRequest(t_us=0, seq=1, engage=True), 1.0)
-        assert wait_for(lambda: engage_reply().result is not ServiceResult.TIMEOUT, 15.0)
-        assert wait_for(lambda: any(a.t_us == 0 and a.node == "controller" for a in acks.drain()))  # hello
+            return call_service(s, keys.controller_engage, ControllerEngageRequest(t_us=0, seq=1, engage=True), 5.0)
+        wait_queryable(s, keys.controller_engage, 20.0)  # the node is up
+        for pub in pubs.values():
+            wait_matched(pub, 10.0, f"the controller's subscriber of {pub.key}")
+        wait_until(lambda: any(a.t_us == 0 and a.node == "controller" for a in acks.drain()), 10.0, "the node's hello ack")
         first = engage_reply()
         assert first.result is ServiceResult.DENIED and "reference" in first.reason
 
         pubs["reference"].put(ReferenceTrajectory(t_us=0, seq=1, kind=ReferenceKind.HOLD, t0_us=0, origin_enu_m=(0.0, 0.0, 1.0)))
-        assert wait_for(lambda: engage_reply().result is ServiceResult.OK)
+        # (polled: the node may serve the request in the loop turn that drained its inbox just before the reference)
+        wait_until(lambda: engage_reply().result is ServiceResult.OK, 10.0, "engaged once the reference is in")
 
         def step(t_us: int, sample: MocapSample | None, with_joints: bool = True):
             if with_joints:
@@ -96,7 +92,7 @@ def test_controller_process_end_to_end(controller_proc):
         times = [10_000 * k for k in range(1, 51)]
         for t in times:
             step(t, mocap(t))
-        assert wait_for(lambda: acked(50))
+        wait_until(lambda: acked(50), 10.0, "acks of the 50 ticks", detail=lambda: tick_acks[-3:])
         sps = setpoints.drain()
         st0 = status.drain()
         missing = sorted(set(times) - {sp.t_us for sp in sps})
@@ -114,7 +110,7 @@ def test_controller_process_end_to_end(controller_proc):
         step(t, bad)
         # 3) an invalid (dropout) sample is skipped with a reason.
         step(520_000, mocap(520_000, valid=False))
-        assert wait_for(lambda: acked(52))
+        wait_until(lambda: acked(52), 10.0, "acks of the NaN and the dropout ticks")  # the marker: acked after handling
         assert setpoints.drain() == []
         st = status.drain()
         assert st[-2].rejected_samples >= 1 and "non-finite" in st[-2].stale_reason
@@ -128,7 +124,7 @@ def test_controller_process_end_to_end(controller_proc):
         late = [530_000 + 10_000 * k for k in range(40)]
         for tt in late:
             step(tt, mocap(tt), with_joints=False)
-        assert wait_for(lambda: acked(n_before + 40))
+        wait_until(lambda: acked(n_before + 40), 10.0, "acks of the 40 ticks without joints")
         sps = setpoints.drain()
         st = status.drain()
         assert sps, "setpoints go on while joints are fresh enough"
@@ -145,8 +141,14 @@ def test_controller_process_end_to_end(controller_proc):
 def _controller_following_the_bridge():
     """`uam controller --lockstep-follow bridge` as a process; the test plays the sitl (ticks) and
     the bridge (its acks). Yields (process, driver); the process is stopped on exit and its
-    output left in driver.out."""
-    port = free_tcp_port()
+    output left in driver.out.
+
+    ``driver.handled_tick()`` is the marker for "held": the newest tick the controller has
+    handled, as its engage service reports it (ServiceReply.t_us), asked after everything the
+    test published before (one session, one ordered link). Asked twice: the node may serve
+    the first request in the loop turn that drained its inbox just before an earlier tick
+    landed; the second request is sent after the first reply, so its turn has that tick."""
+    port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "pd",
          "--lockstep-follow", "bridge", "--set", f"vehicle.name={VEHICLE}",
@@ -161,12 +163,23 @@ def _controller_following_the_bridge():
             ack_pub = TypedPublisher(s, keys.lockstep_ack, LockstepAck)
             acks = Mailbox(s, keys.lockstep_ack, LockstepAck, capacity=10_000)
             got: set[int] = set()
+            # the node declares its subscriptions before its engage service: once that is known, all are
+            wait_queryable(s, keys.controller_engage, 20.0)
+            wait_matched(clock, 10.0, "the controller's clock subscriber")
 
             def controller_acked(t_us: int) -> bool:
                 got.update(a.t_us for a in acks.drain() if a.node == "controller")
                 return t_us in got
 
+            def handled_tick() -> int:
+                req = ControllerEngageRequest(t_us=0, seq=1, engage=False)  # PD, never engaged: changes nothing
+                for _ in range(2):
+                    reply = call_service(s, keys.controller_engage, req, 10.0)
+                    assert reply.result is ServiceResult.OK, reply.reason
+                return reply.t_us
+
             driver.controller_acked = controller_acked
+            driver.handled_tick = handled_tick
             driver.tick = lambda t_us: clock.put(Clock(t_us=t_us, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
             driver.bridge_ack = lambda t_us: ack_pub.put(LockstepAck(t_us=t_us, seq=0, node="bridge"))
             yield proc, driver
@@ -177,44 +190,43 @@ def _controller_following_the_bridge():
 
 def test_a_followed_node_that_stalls_is_dropped_and_followed_again_once_it_catches_up():
     with _controller_following_the_bridge() as (_, c):
-        assert wait_for(lambda: c.controller_acked(0), 15.0)  # its hello: up
+        wait_until(lambda: c.controller_acked(0), 15.0, "the controller's hello")
         c.bridge_ack(0)
         c.tick(10_000)
-        assert wait_for(lambda: c.controller_acked(10_000))
-        c.tick(20_000)  # the bridge stalls: held, then after 2 s of wall time handled without it
-        time.sleep(1.0)
-        assert not c.controller_acked(20_000)
-        assert wait_for(lambda: c.controller_acked(20_000), 3.0)
+        wait_until(lambda: c.controller_acked(10_000), 10.0, "the ack of tick 10 ms")
+        t0 = time.monotonic()
+        c.tick(20_000)  # the bridge stalls: held, then after FOLLOW_LOST_S of wall time handled without it
+        assert c.handled_tick() == 10_000, "tick 20 ms must be held for the bridge's ack of 10 ms"
+        wait_until(lambda: c.controller_acked(20_000), FOLLOW_LOST_S + 10.0, "tick 20 ms handled without the bridge")
+        # a lower bound set by the node's own wall timer (it cannot go on before it), not a speed bound
+        assert time.monotonic() - t0 > FOLLOW_LOST_S
         c.bridge_ack(20_000)  # it caught up with the clock: followed again
         c.tick(30_000)
-        assert wait_for(lambda: c.controller_acked(30_000))
+        wait_until(lambda: c.controller_acked(30_000), 10.0, "the ack of tick 30 ms")
         c.tick(40_000)  # needs the bridge's ack of 30 ms now
-        time.sleep(0.5)
-        assert not c.controller_acked(40_000)
+        assert c.handled_tick() == 30_000, "followed again: tick 40 ms must be held for the bridge's ack of 30 ms"
         c.bridge_ack(30_000)
-        assert wait_for(lambda: c.controller_acked(40_000))
-    assert "following it again" in c.out, c.out[-2000:]
+        wait_until(lambda: c.controller_acked(40_000), 10.0, "tick 40 ms handled once the bridge acked 30 ms")
+    assert "going on without" in c.out and "following it again" in c.out, c.out[-2000:]
 
 
 def test_a_stalled_controller_catches_up_at_once_with_a_bridge_that_went_on():
     """The controller is stopped while the chain runs on without it (the bridge dropped it). When it
     resumes, the bridge's acks are far ahead of the tick it handled last but not of the ticks it has
-    received: it must take them and work through its backlog, not refuse them as forged and stall."""
+    received: it must take them and work through its backlog, not refuse them as forged and stall.
+    The stall shows as the node dropping the bridge ("going on without" after FOLLOW_LOST_S); no
+    speed bound is needed."""
     with _controller_following_the_bridge() as (proc, c):
-        assert wait_for(lambda: c.controller_acked(0), 15.0)
+        wait_until(lambda: c.controller_acked(0), 15.0, "the controller's hello")
         c.bridge_ack(0)
         c.tick(10_000)
-        assert wait_for(lambda: c.controller_acked(10_000))
+        wait_until(lambda: c.controller_acked(10_000), 10.0, "the ack of tick 10 ms")
         proc.send_signal(signal.SIGSTOP)
         try:
             for k in range(2, 51):  # the chain goes on: ticks and the bridge's acks of them
                 c.tick(k * 10_000)
                 c.bridge_ack(k * 10_000)
-            time.sleep(0.3)
         finally:
             proc.send_signal(signal.SIGCONT)
-        t0 = time.monotonic()
-        assert wait_for(lambda: c.controller_acked(500_000), 5.0)
-        caught_up_s = time.monotonic() - t0
-        assert caught_up_s < 1.0, caught_up_s  # not a 2 s FOLLOW_LOST_S stall (or several)
+        wait_until(lambda: c.controller_acked(500_000), 20.0, "the backlog worked through")
     assert "going on without" not in c.out, c.out[-2000:]
