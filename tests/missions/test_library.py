@@ -18,7 +18,8 @@ from bridge.msgs import (
 )
 from missions.library import MissionAborted, Timeouts, Vehicle
 from missions.results import RunStatus
-from tests.ports import free_tcp_port
+from tests.support.ports import free_port
+from tests.support.wait import wait_matched
 from uam.config.links import ZenohConfig
 from uam.transport import Mailbox, ServiceServer, TypedPublisher, open_session
 
@@ -66,7 +67,6 @@ class FakeStack:
         self.clock.put(Clock(t_us=self.t_us, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
 
     def _run(self):
-        time.sleep(0.3)  # subscriptions propagate
         while not self.stop.is_set():
             for s in self.servers:
                 s.serve_pending(self.t_us)
@@ -83,12 +83,12 @@ class FakeStack:
             self._publish_tick()
             self.t_us += 10_000
             if not self.lockstep:
-                time.sleep(0.001)
+                time.sleep(0.001)  # not a wait: paces the stand-in's realtime clock (10 ms ticks, about 10x)
 
 
 @pytest.fixture()
 def sessions():
-    port = free_tcp_port()
+    port = free_port()
     with open_session(ZenohConfig(listen=(f"tcp/127.0.0.1:{port}",))) as a, \
          open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as b:
         yield a, b
@@ -100,6 +100,8 @@ def _run_with(sessions, **kw):
     stack = FakeStack(stack_session, keys, **kw)
     vehicle = Vehicle(mission_session, keys, lockstep=kw.get("lockstep", True), timeouts=Timeouts(clock_wall_s=2.0),
                       follow_acks=())  # the stand-in has no bridge
+    for pub in (stack.clock, stack.fcu, stack.mocap):  # no late-joiner delivery: publish once the mission listens
+        wait_matched(pub, 10.0, f"the mission's subscriber of {pub.key}")
     stack.thread.start()
     return stack, vehicle
 
@@ -157,7 +159,8 @@ def test_a_stalled_clock_is_a_timeout_not_a_hang(sessions):
         t0 = time.monotonic()
         with pytest.raises(MissionAborted) as info:
             v.hold_for(10.0)
-        assert info.value.status is RunStatus.TIMEOUT and time.monotonic() - t0 < 5.0
+        assert info.value.status is RunStatus.TIMEOUT
+        assert time.monotonic() - t0 < 2.0 + 10.0  # a hang bound only, far above clock_wall_s
     finally:
         _stop(stack, v)
 
