@@ -19,8 +19,8 @@ MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 @pytest.mark.slow
 @pytest.mark.timeout(90)
 def test_mavproxy_mode_arm_disarm(tmp_path) -> None:
-    if not MAVPROXY.exists():
-        pytest.skip("mavproxy.py not installed")
+    # MAVProxy is declared in pyproject.toml's test extra: missing is a broken set-up, not a skip
+    assert MAVPROXY.exists(), f"{MAVPROXY} not found: MAVProxy is a declared test dependency (pip install -e '.[test]')"
     sp = SitlProcess(None, ["sitl.position_source=gps"])
     mp = subprocess.Popen([sys.executable, str(MAVPROXY), f"--master=udpin:127.0.0.1:{sp.port('gcs')}", "--nowait"],
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

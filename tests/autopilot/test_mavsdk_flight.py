@@ -1,34 +1,45 @@
-"""Acceptance: MAVSDK-Python flies the SITL autopilot over real UDP (position source: simulated GPS)."""
+"""Acceptance: MAVSDK-Python flies the SITL autopilot over real UDP (position source: simulated GPS).
+
+MAVSDK is a declared dependency (pyproject.toml): imported, never skipped. Waits are on
+MAVSDK's telemetry streams (``subscribe_*``: every update the autopilot sends), not polls.
+"""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 
 import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.offboard import Attitude, PositionNedYaw
+from mavsdk.plugins.telemetry import FlightMode, LandedState
 
 from tests.autopilot.sitl_proc import SitlProcess
 
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk.plugins.offboard import Attitude, PositionNedYaw  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
 
+async def wait_until(stream, pred, timeout: float, what: str):
+    """The first update of a MAVSDK telemetry stream (an async generator) that satisfies pred;
+    AssertionError naming ``what`` after ``timeout`` s (a failure bound, not a measurement)."""
+    last: list = []
 
-async def wait_until(fn, pred, timeout: float, what: str, period: float = 0.05):
-    t_end = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < t_end:
-        last = await fn()
-        if pred(last):
-            return last
-        await asyncio.sleep(period)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}; last value {last!r}")
+    async def first() -> object:
+        async with contextlib.aclosing(stream) as updates:  # unsubscribes on the way out
+            async for value in updates:
+                last[:] = [value]
+                if pred(value):
+                    return value
+        raise AssertionError(f"the telemetry stream for {what} ended")
+
+    try:
+        return await asyncio.wait_for(first(), timeout)
+    except asyncio.TimeoutError:
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}; last update {last!r}") from None
 
 
 @pytest.mark.slow
@@ -53,7 +64,7 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
         assert system is not None, "no autopilot discovered"
         timings["connect_s"] = time.monotonic() - t0
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
-        await wait_until(tel.health_all_ok, bool, 20.0, "health all OK")
+        await wait_until(tel.subscribe_health_all_ok(), bool, 20.0, "health all OK")
         timings["health_ok_s"] = time.monotonic() - t0
         h = await tel.health()
         assert h.is_local_position_ok and h.is_global_position_ok and h.is_home_position_ok and h.is_armable
@@ -64,14 +75,14 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
         t = time.perf_counter()
         await act.arm()
         timings["arm_call_ms"] = (time.perf_counter() - t) * 1e3
-        await wait_until(tel.armed, bool, 3.0, "armed")
+        await wait_until(tel.subscribe_armed(), bool, 3.0, "armed")
 
         await act.takeoff()
-        await wait_until(tel.flight_mode, lambda f: f == FlightMode.TAKEOFF, 3.0, "TAKEOFF mode")
-        await wait_until(tel.in_air, bool, 5.0, "in air")
-        pos = await wait_until(tel.position, lambda p: p.relative_altitude_m > 0.7, 15.0, "climb to ~1 m")
-        await wait_until(tel.flight_mode, lambda f: f == FlightMode.HOLD, 10.0, "HOLD after takeoff")
-        await asyncio.sleep(2.0)
+        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.TAKEOFF, 3.0, "TAKEOFF mode")
+        await wait_until(tel.subscribe_in_air(), bool, 5.0, "in air")
+        pos = await wait_until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 0.7, 15.0, "climb to ~1 m")
+        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.HOLD, 10.0, "HOLD after takeoff")
+        await asyncio.sleep(2.0)  # not a wait: 2 s in hold before checking that it holds about 1 m
         pv = await tel.position_velocity_ned()
         alt = -pv.position.down_m
         assert 0.6 < (await tel.position()).relative_altitude_m < 1.5, "not holding about 1 m"
@@ -80,13 +91,13 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
         # Offboard position: 1 m north of where it hovers.
         await off.set_position_ned(PositionNedYaw(n0, e0, d0, 0.0))
         await off.start()
-        await wait_until(tel.flight_mode, lambda f: f == FlightMode.OFFBOARD, 3.0, "OFFBOARD")
+        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.OFFBOARD, 3.0, "OFFBOARD")
         await off.set_position_ned(PositionNedYaw(n0 + 1.0, e0, d0, 0.0))
-        await wait_until(tel.position_velocity_ned,
+        await wait_until(tel.subscribe_position_velocity_ned(),
                          lambda p: math.hypot(p.position.north_m - (n0 + 1.0), p.position.east_m - e0) < 0.3
                          and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.3,
                          15.0, "arrive 1 m north")
-        await asyncio.sleep(1.0)
+        await asyncio.sleep(1.0)  # not a wait: it stays there for 1 s
         moved = (await tel.position_velocity_ned()).position
         assert math.hypot(moved.north_m - n0, moved.east_m - e0) > 0.7
 
@@ -100,14 +111,14 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
             assert await tel.in_air()
             e = await tel.attitude_euler()
             assert abs(e.roll_deg) < 5.0 and abs(e.pitch_deg) < 5.0
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(0.1)  # not a wait: samples the 2 s attitude window at 10 Hz
         assert (await tel.position()).relative_altitude_m > 0.2, "fell during hover-thrust attitude offboard"
 
         await off.stop()
-        await wait_until(tel.flight_mode, lambda f: f == FlightMode.HOLD, 3.0, "HOLD after offboard stop")
+        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.HOLD, 3.0, "HOLD after offboard stop")
         await act.land()
-        await wait_until(tel.flight_mode, lambda f: f == FlightMode.LAND, 3.0, "LAND")
-        await wait_until(tel.landed_state, lambda s: s == LandedState.LANDING, 3.0, "landed state LANDING")
-        await wait_until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 20.0, "on ground")
-        await wait_until(tel.in_air, lambda v: not v, 3.0, "not in air")
-        await wait_until(tel.armed, lambda v: not v, 6.0, "auto disarm")
+        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.LAND, 3.0, "LAND")
+        await wait_until(tel.subscribe_landed_state(), lambda s: s == LandedState.LANDING, 3.0, "landed state LANDING")
+        await wait_until(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 20.0, "on ground")
+        await wait_until(tel.subscribe_in_air(), lambda v: not v, 3.0, "not in air")
+        await wait_until(tel.subscribe_armed(), lambda v: not v, 6.0, "auto disarm")
