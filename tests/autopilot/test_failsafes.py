@@ -9,21 +9,25 @@ world's pose and velocity with the scenario's mocap noise), never from the autop
 vision tests the test is the bridge: it forwards that same mocap stream as VISION_POSITION_ESTIMATE
 on the onboard link (bridge.convert.vision_from_mocap, as `uam bridge` does), and stopping the
 forwarding is "mocap stops".
+
+Waits are on events: the autopilot's sim time (``MavClient.t_ms``) for "fly for a while", a
+HEARTBEAT for a mode; "nothing else happened" is read from every HEARTBEAT up to a later sim time.
 """
 
 from __future__ import annotations
 
 import math
 import threading
-import time
 
 import pytest
 from pymavlink.dialects.v20 import common as M
 
 from bridge.convert import vision_from_mocap
 from bridge.msgs import Keys, MocapSample, vehicle_name_for_instance
-from tests.support.mav import MavClient
+from tests.autopilot.simtime import fly_for, mode_name, modes_since
 from tests.autopilot.sitl_proc import SitlProcess
+from tests.support.mav import MavClient
+from tests.support.wait import wait_until
 from uam.config import load_config
 from uam.config.links import ZenohConfig
 from uam.transport import Mailbox, open_session
@@ -44,6 +48,7 @@ class Mocap:
         self.samples: list[MocapSample] = []
         self.forward_to = forward_to
         self.forwarding = forward_to is not None
+        self._forward_lock = threading.Lock()  # set_forwarding(False) returns only after any send in progress
         self.forwarded = 0
         self.last_send_t_ms: int | None = None  # the client's sim time just before the last forward
         self._stop = threading.Event()
@@ -56,12 +61,17 @@ class Mocap:
             self.wake.clear()
             for m in self.box.drain():
                 self.samples.append(m)
-                if self.forwarding and m.valid and self.forward_to is not None:
-                    v = vision_from_mocap(m, 0.001, 0.002, 0.01)
-                    self.last_send_t_ms = self.forward_to.t_ms
-                    self.forward_to.send(M.MAVLink_vision_position_estimate_message(
-                        m.t_us, *v.pos_ned, *v.rpy_rad, list(v.pose_covariance), 0))
-                    self.forwarded += 1
+                with self._forward_lock:
+                    if self.forwarding and m.valid and self.forward_to is not None:
+                        v = vision_from_mocap(m, 0.001, 0.002, 0.01)
+                        self.last_send_t_ms = self.forward_to.t_ms
+                        self.forward_to.send(M.MAVLink_vision_position_estimate_message(
+                            m.t_us, *v.pos_ned, *v.rpy_rad, list(v.pose_covariance), 0))
+                        self.forwarded += 1
+
+    def set_forwarding(self, on: bool) -> None:
+        with self._forward_lock:
+            self.forwarding = on
 
     def rest_height(self) -> float:
         return self.samples[-1].pos_enu_m[2]
@@ -87,7 +97,7 @@ def _start(overrides: list[str], link: str = "api"):
     c = MavClient(sp.port(link))
     c.heartbeat()
     try:
-        c.wait(lambda cl: cl.custom_mode is not None and cl.t_ms is not None, 20.0, "first telemetry")
+        wait_until(lambda: c.custom_mode is not None and c.t_ms is not None, 30.0, "first telemetry")
     except AssertionError:
         c.close()
         raise AssertionError(sp.stop()[-3000:]) from None
@@ -104,30 +114,25 @@ def _takeoff(c: MavClient, alt: float = 1.5) -> None:
     assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 10_000).result == M.MAV_RESULT_ACCEPTED  # ATTITUDE 100 Hz
     assert c.command(400, 1).result == M.MAV_RESULT_ACCEPTED
     assert c.command(22, *([math.nan] * 7)).result == M.MAV_RESULT_ACCEPTED
-    c.wait(lambda cl: cl.mode == "AUTO.LOITER" and cl.landed_state == M.MAV_LANDED_STATE_IN_AIR, 20.0, "hold after takeoff")
+    wait_until(lambda: c.mode == "AUTO.LOITER" and c.landed_state == M.MAV_LANDED_STATE_IN_AIR, 30.0,
+               "hold after takeoff", detail=lambda: (c.mode, c.landed_state))
 
 
-def _switch_time(c: MavClient, since: int, mode_name: str, timeout: float) -> tuple[int, int]:
-    """(last stamp before, first stamp after) the first HEARTBEAT in mode_name after the mark."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
+def _switch_time(c: MavClient, since: int, mode: str, timeout: float) -> tuple[int, int]:
+    """(last stamp before, first stamp after) the first HEARTBEAT in ``mode`` after the mark."""
+
+    def found() -> tuple[int, int] | None:
         with c._cv:
             n = c._seq - since
             items = list(c.log)[-n:] if n > 0 else []
         for k, (t_ms, _, m) in enumerate(items):
-            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and c_mode(m) == mode_name:
-                before = t_ms
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and mode_name(m) == mode:
                 after = next((t for t, _, m2 in items[k + 1:] if m2.get_type() == "ATTITUDE"), None)
                 if after is not None:
-                    return before, after
-        time.sleep(0.02)
-    raise AssertionError(f"no switch to {mode_name} within {timeout} s; mode {c.mode}")
+                    return t_ms, after
+        return None
 
-
-def c_mode(hb) -> str:
-    from tests.support.mav import PX4_MODES
-
-    return PX4_MODES.get(hb.custom_mode, hex(hb.custom_mode))
+    return wait_until(found, timeout, f"a switch to {mode}", detail=lambda: c.mode)
 
 
 class SetpointStream:
@@ -159,11 +164,16 @@ def _offboard(c: MavClient) -> SetpointStream:
     p = c.recv("LOCAL_POSITION_NED", 1.0)
     yaw = c.recv("ATTITUDE", 1.0).yaw
     s = SetpointStream(c, (p.x, p.y, p.z), yaw)
-    time.sleep(0.5)
-    assert c.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == M.MAV_RESULT_ACCEPTED
-    c.wait(lambda cl: cl.mode == "OFFBOARD", 2.0, "OFFBOARD")
-    time.sleep(1.5)
-    assert c.mode == "OFFBOARD"
+
+    def accepted() -> bool:  # denied ("no offboard setpoint stream") until the first setpoint is in
+        ack = c.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0, timeout=5.0)
+        return ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+
+    wait_until(accepted, 20.0, "OFFBOARD accepted with the setpoint stream on")
+    wait_until(lambda: c.mode == "OFFBOARD", 10.0, "OFFBOARD")
+    since = c.mark()
+    fly_for(c, 1.5)  # longer than COM_OF_LOSS_T: a stream that is on causes no failsafe
+    assert set(modes_since(c, since)) == {("OFFBOARD", True)}, modes_since(c, since)
     return s
 
 
@@ -171,12 +181,12 @@ def test_offboard_loss_hold_then_configured_action_and_soft_touchdown() -> None:
     sp, c = _start(["sitl.position_source=gps"])
     mocap = Mocap(sp)
     try:
-        c.wait(_prearm_ok, 20.0, "pre-arm checks pass")
+        wait_until(lambda: _prearm_ok(c), 30.0, "pre-arm checks pass")
         loss_t, act_t = 1.0, 1.0
         assert c.read_param("COM_OF_LOSS_T") == pytest.approx(loss_t)
         assert c.set_param("COM_FAIL_ACT_T", act_t) is not None
         assert c.set_param("COM_OBL_RC_ACT", 5, M.MAV_PARAM_TYPE_INT32) is not None  # action: hold
-        time.sleep(0.5)
+        wait_until(lambda: mocap.samples, 20.0, "the sitl's mocap on Zenoh")
         rest_z = mocap.rest_height()
         _takeoff(c)
 
@@ -190,8 +200,8 @@ def test_offboard_loss_hold_then_configured_action_and_soft_touchdown() -> None:
         assert before - t_last >= (loss_t - 0.1) * 1e3, "hold must not come before COM_OF_LOSS_T"
         st = c.recv("STATUSTEXT", 1.0, cond=lambda m: "offboard" in m.text.lower(), since=since)
         assert st is not None and st.severity <= M.MAV_SEVERITY_CRITICAL
-        time.sleep(act_t + 1.0)
-        assert c.mode == "AUTO.LOITER" and c.armed, "action hold: no further change"
+        fly_for(c, act_t + 1.0)  # past COM_FAIL_ACT_T: every HEARTBEAT since the switch still in hold, armed
+        assert set(modes_since(c, since)) == {("OFFBOARD", True), ("AUTO.LOITER", True)}, "action hold: no further change"
 
         # 2) back to offboard (clears the failsafe), action "land" (bytewise INT32), loss again
         assert c.set_param("COM_OBL_RC_ACT", 4, M.MAV_PARAM_TYPE_INT32) is not None
@@ -206,8 +216,8 @@ def test_offboard_loss_hold_then_configured_action_and_soft_touchdown() -> None:
         assert after_land - t_last <= (loss_t + act_t + 0.1) * 1e3, (t_last, before_land, after_land)
         assert before_land - t_last >= (loss_t + act_t - 0.1) * 1e3
         t_land_us = after_land * 1000
-        c.wait(lambda cl: cl.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 20.0, "on ground")
-        c.wait(lambda cl: cl.armed is False, 6.0, "auto disarm after landing")
+        wait_until(lambda: c.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 40.0, "on ground")
+        wait_until(lambda: c.armed is False, 20.0, "auto disarm after landing")
         v = mocap.touchdown_speed(rest_z, t_land_us)
         assert v < 1.0, f"touchdown at {v:.2f} m/s"
         print(f"touchdown vertical speed {v:.3f} m/s")
@@ -221,26 +231,25 @@ def test_offboard_loss_hold_then_configured_action_and_soft_touchdown() -> None:
 def test_vision_source_arm_denied_without_vision_then_vision_loss_lands_softly() -> None:
     sp, c = _start(["sitl.position_source=vision"], link="onboard")  # the bridge's link
     mocap = Mocap(sp, forward_to=c)
-    mocap.forwarding = False
+    mocap.set_forwarding(False)
     try:
-        time.sleep(1.5)
+        fly_for(c, 1.5)  # on the ground, running, without vision
         # no vision yet: arming refused with a reason
         since = c.mark()
         ack = c.command(400, 1)
         assert ack is not None and ack.result == M.MAV_RESULT_DENIED
         st = c.recv("STATUSTEXT", 1.0, cond=lambda m: "Arming denied" in m.text, since=since)
         assert st is not None and "position" in st.text
-        mocap.forwarding = True
-        c.wait(_prearm_ok, 20.0, "pre-arm checks pass with vision")
+        mocap.set_forwarding(True)
+        wait_until(lambda: _prearm_ok(c), 30.0, "pre-arm checks pass with vision")
         health = c.recv("SYS_STATUS", 1.0)
         assert health.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_VISION_POSITION
         rest_z = mocap.rest_height()
         _takeoff(c)
-        time.sleep(1.0)
+        fly_for(c, 1.0)
         delay = c.read_param("COM_POS_FS_DELAY")
         since = c.mark()
-        mocap.forwarding = False  # mocap stops
-        time.sleep(0.1)
+        mocap.set_forwarding(False)  # mocap stops (returns after a send in progress)
         t_last = mocap.last_send_t_ms
         before, after = _switch_time(c, since, "AUTO.LAND", delay + 2.0)
         print(f"vision loss -> land: between {before - t_last} and {after - t_last} ms")
@@ -249,8 +258,8 @@ def test_vision_source_arm_denied_without_vision_then_vision_loss_lands_softly()
         assert st is not None
         health = c.recv("SYS_STATUS", 1.0)
         assert not health.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-        c.wait(lambda cl: cl.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 25.0, "on ground")
-        c.wait(lambda cl: cl.armed is False, 6.0, "auto disarm after landing")
+        wait_until(lambda: c.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 50.0, "on ground")
+        wait_until(lambda: c.armed is False, 20.0, "auto disarm after landing")
         v = mocap.touchdown_speed(rest_z, after * 1000)
         assert v < 1.0, f"touchdown at {v:.2f} m/s"
         print(f"touchdown vertical speed without position {v:.3f} m/s")

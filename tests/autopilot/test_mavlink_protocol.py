@@ -15,8 +15,10 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as M
 
-from tests.support.mav import MavClient, int_bits
+from tests.autopilot.simtime import fly_for
 from tests.autopilot.sitl_proc import SitlProcess
+from tests.support.mav import MavClient, int_bits
+from tests.support.wait import wait_until
 
 HOLD = (4 << 16) | (3 << 24)
 
@@ -26,10 +28,10 @@ def _start(overrides: list[str]):
     c = MavClient(sp.port("api"))
     c.heartbeat()
     try:
-        c.wait(lambda cl: cl.custom_mode is not None and cl.t_ms is not None, 20.0, "first telemetry")
+        wait_until(lambda: c.custom_mode is not None and c.t_ms is not None, 30.0, "first telemetry")
         # the estimator aligns and the home position is set within a few seconds of sim time
-        c.wait(lambda cl: (s := cl.recv("SYS_STATUS", 1.0)) is not None
-               and s.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, 20.0, "pre-arm checks pass")
+        wait_until(lambda: (s := c.recv("SYS_STATUS", 2.0)) is not None
+                   and s.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK, 30.0, "pre-arm checks pass")
     except AssertionError:
         c.close()
         raise AssertionError(sp.stop()[-3000:]) from None
@@ -63,13 +65,13 @@ def test_param_list_read_set_roundtrip_bytewise(ground) -> None:
     since = c.mark()
     c.send(M.MAVLink_param_request_list_message(1, 1))
     seen: dict[str, object] = {}
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        seen = {m.param_id: m for m in c.messages_since(since, "PARAM_VALUE")}
-        if seen and len(seen) == next(iter(seen.values())).param_count:
-            break
-        time.sleep(0.05)
-    assert seen, "no PARAM_VALUE after PARAM_REQUEST_LIST"
+
+    def complete() -> bool:
+        seen.clear()
+        seen.update({m.param_id: m for m in c.messages_since(since, "PARAM_VALUE")})
+        return bool(seen) and len(seen) == next(iter(seen.values())).param_count
+
+    wait_until(complete, 20.0, "every parameter after PARAM_REQUEST_LIST", detail=lambda: len(seen))
     count = next(iter(seen.values())).param_count
     assert len(seen) == count and count > 30
     assert sorted(m.param_index for m in seen.values()) == list(range(count))
@@ -142,10 +144,15 @@ def test_request_message_and_message_interval(ground) -> None:
     since = c.mark()
     assert c.command(M.MAV_CMD_REQUEST_MESSAGE, 242).result == M.MAV_RESULT_ACCEPTED
     assert c.recv("HOME_POSITION", 1.0, since=since) is not None
+    since = c.mark()
     assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 20_000).result == M.MAV_RESULT_ACCEPTED
-    time.sleep(0.2)
-    got = c.collect("LOCAL_POSITION_NED", 1.0)
-    span_ms = got[-1][0] - got[0][0]
+    # every LOCAL_POSITION_NED stamped after the sim time seen at the ACK was sent at the new rate
+    # (one sent before the ACK arrived before it, and its stamp was seen by then)
+    t_ack_ms = c.t_ms
+    fly_for(c, 1.2)
+    got = [m.time_boot_ms for m in c.messages_since(since, "LOCAL_POSITION_NED")
+           if t_ack_ms < m.time_boot_ms <= t_ack_ms + 1000]
+    span_ms = got[-1] - got[0]
     rate = (len(got) - 1) / (span_ms * 1e-3)
     assert 40 <= rate <= 60, (len(got), span_ms)  # 50 Hz of sim time after the request
     assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 0).result == M.MAV_RESULT_ACCEPTED  # back to default
@@ -179,12 +186,14 @@ def test_nan_inf_in_every_command_param_never_crash_never_stored(ground) -> None
                 if slot != 4 and slot != 5:  # COMMAND_INT x, y are int32: no NaN there
                     c.send(M.MAVLink_command_int_message(1, 1, 0, cmd, 0, 0, p[0], p[1], p[2], p[3], 0, 0, p[6]))
                     sent += 1
-        time.sleep(0.005)
-    deadline = time.monotonic() + 5.0
+        time.sleep(0.005)  # not a wait: paces the sweep, so that the kernel's socket buffer never overflows
     acks: list = []
-    while time.monotonic() < deadline and len(acks) < sent:
-        time.sleep(0.05)
-        acks = c.messages_since(since, "COMMAND_ACK")
+
+    def all_acked() -> bool:
+        acks[:] = c.messages_since(since, "COMMAND_ACK")
+        return len(acks) >= sent
+
+    wait_until(all_acked, 20.0, "an ACK for every command", detail=lambda: f"{len(acks)} of {sent}")
     assert len(acks) == sent, f"an ACK for every command: {len(acks)} of {sent}"
     arm_nan = [a for a in acks if a.command == 400 and a.result != M.MAV_RESULT_ACCEPTED]
     assert len(arm_nan) >= 6, "arm/disarm with a non-finite p1 is refused"
@@ -210,26 +219,30 @@ def test_ftp_nak_and_timesync_and_bridge_estimator(ground) -> None:
     c.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, payload))
     m = c.recv("FILE_TRANSFER_PROTOCOL", 1.0, since=since)
     assert m is not None and m.payload[3] == 129 and m.payload[5] == 4 and m.payload[0] == 6
-    # TIMESYNC as the bridge uses it: request tc1=0, ts1=local ns; the reply carries the FCU's time in tc1
-    est = TimesyncEstimator(max_rtt_ns=50_000_000)
+    # TIMESYNC as the bridge uses it: request tc1=0, ts1=local ns; the reply carries the FCU's time in tc1.
+    # Correctness only (the figures, RTT and offset error, are bench's): max_rtt is a failure bound, and
+    # the clock checks allow the realtime pacer's lag (sim time catches up with wall time, but a loaded
+    # machine may hold it back a few hundred ms at times); wrong units or a stopped clock stay far outside.
+    est = TimesyncEstimator(max_rtt_ns=1_000_000_000)
     samples = []
     for _ in range(20):
         ts1 = time.monotonic_ns()
         since = c.mark()
         c.send(M.MAVLink_timesync_message(0, ts1))
-        r = c.recv("TIMESYNC", 1.0, cond=lambda t: t.ts1 == ts1, since=since)
+        r = c.recv("TIMESYNC", 5.0, cond=lambda t: t.ts1 == ts1, since=since)
         assert r is not None, "no TIMESYNC reply"
         now = time.monotonic_ns()
         assert r.tc1 > 0
         samples.append((now, r.tc1))
-        est.on_reply(now, ts1, r.tc1)
-        time.sleep(0.02)
-    assert est.accepted >= 18, (est.accepted, est.rejected)
-    assert est.rtt_ns is not None and est.rtt_ns < 20e6
-    # the offset maps the autopilot's clock onto ours: FCU time advances with ours (realtime x1)
+        assert est.on_reply(now, ts1, r.tc1), (now - ts1, r.tc1)
+        time.sleep(0.06)  # not a wait: spreads the 20 samples over more than 1 s of wall time
+    assert est.accepted == 20 and est.rtt_ns is not None
+    assert all(b[1] > a[1] for a, b in zip(samples, samples[1:])), "the FCU's clock advances"
+    # FCU time advances with ours (realtime x1), over a window of more than a second
     (w0, f0), (w1, f1) = samples[0], samples[-1]
-    assert (f1 - f0) / (w1 - w0) == pytest.approx(1.0, abs=0.1)
-    assert abs(est.fcu_to_local_ns(f1) - w1) < 20e6
+    assert w1 - w0 > 1e9
+    assert 0.5 < (f1 - f0) / (w1 - w0) < 1.5
+    assert abs(est.fcu_to_local_ns(f1) - w1) < 1e9  # the offset maps the autopilot's clock onto ours
 
 
 # ------------------------------------------------------------------ in flight
@@ -240,12 +253,13 @@ def test_garbage_frames_dropped_and_counted_vehicle_keeps_flying() -> None:
         assert c.set_param("MIS_TAKEOFF_ALT", 1.5) is not None
         since = c.mark()
         assert c.command(400, 1).result == M.MAV_RESULT_ACCEPTED
-        assert c.recv("HEARTBEAT", 0.5, cond=lambda h: h.base_mode & 128, since=since) is not None
+        assert c.recv("HEARTBEAT", 5.0, cond=lambda h: h.base_mode & 128, since=since) is not None
         for _ in range(3):  # retries as MAVSDK sends them: idempotent
             assert c.command(400, 1).result == M.MAV_RESULT_ACCEPTED
         assert c.command(22, *([math.nan] * 7)).result == M.MAV_RESULT_ACCEPTED
-        c.wait(lambda cl: cl.mode == "AUTO.LOITER" and cl.landed_state == M.MAV_LANDED_STATE_IN_AIR, 20.0, "hold after takeoff")
-        time.sleep(2.0)
+        wait_until(lambda: c.mode == "AUTO.LOITER" and c.landed_state == M.MAV_LANDED_STATE_IN_AIR, 30.0,
+                   "hold after takeoff")
+        fly_for(c, 2.0)  # settled in hold
         z0 = c.recv("LOCAL_POSITION_NED", 1.0).z
         assert c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 1, 50_000).result == M.MAV_RESULT_ACCEPTED  # SYS_STATUS 20 Hz
         st0 = c.sys_status()
@@ -272,8 +286,8 @@ def test_garbage_frames_dropped_and_counted_vehicle_keeps_flying() -> None:
                     data = bytes(b)
                 (c if i % 2 else gcs).raw(data)
                 n += 1
-            c.wait(lambda cl: (cl.sys_status().errors_count1 - st0.errors_count1) % 65536 >= n, 3.0,
-                   f"{n} garbage datagrams counted")
+            wait_until(lambda: (c.sys_status().errors_count1 - st0.errors_count1) % 65536 >= n, 10.0,
+                       f"{n} garbage datagrams counted")
             assert c.armed and c.mode == "AUTO.LOITER", "garbage must never become a kill"
         st1 = c.sys_status()
         framing = (st1.errors_count1 - st0.errors_count1) % 65536
