@@ -4,7 +4,7 @@
     python bench/controller_step.py --quick   # fewer sizes and samples
 
 Inputs are realistic: one 60 s figure-eight flown in closed loop on the
-point-mass plant (tests/controller/ctl_pointmass.py) is recorded, then every
+point-mass plant (sitl/pointmass.py) is recorded, then every
 controller replays those ControlInputs on a fresh instance, timing each
 update() with perf_counter_ns (the first 200 are warm-up). The machine is
 shared, so each paper-size figure is REPEATS interleaved replays: p50 is the
@@ -31,7 +31,7 @@ import numpy as np
 
 from controller import ControlInput, PositionController
 from controller.trajectories import Figure8
-from tests.controller import ctl_pointmass as plant
+from sitl import pointmass as plant
 
 WARMUP = 200
 REPEATS = 5

@@ -3,7 +3,7 @@
     python bench/gamma_sweep.py            # full sweep (≈ 10 min on 2 cores)
     python bench/gamma_sweep.py --quick    # a smaller grid for a smoke run
 
-The plant and scenario are tests/controller/ctl_pointmass.py's (the same the
+The plant and scenario are sitl/pointmass.py's (the same the
 closed-loop tests fly): 4.85 kg point mass, the vehicle's drag, a bounded
 smooth disturbance, the arms' CoM reaction, 15 ms latency, mocap noise; the
 paper's figure-eight and spiral, 60 s, errors over [10, 50] s. Seed s sets
@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np
 
 from controller import PositionController
-from tests.controller import ctl_pointmass as plant
+from sitl import pointmass as plant
 
 GAMMAS = (1e2, 1e3, 3e3, 1e4, 3e4, 1e5, 3e5, 1e6, 2e6)
 RATES_HZ = (100.0, 200.0, 500.0)

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from controller import PositionController
-from tests.controller import ctl_pointmass as plant
+from sitl import pointmass as plant
 
 SCENARIO = plant.PlantScenario(seed=0)
 KINDS = ("dnn-rise", "rise", "pd")

@@ -1,4 +1,12 @@
-"""Point-mass closed loop for the controller tests and bench/gamma_sweep.py.
+"""A point-mass simulator backend: the position controller (controller/) flown in closed loop on a
+translational point mass, without JSBSim, the autopilot or any process.
+
+What it is for: a fast, exactly repeatable plant on which the controller's law is compared and
+swept: tests/controller/test_ctl_closed_loop.py flies it, bench/gamma_sweep.py sweeps Γ on it,
+bench/controller_step.py records its timing inputs on it. What it is not: a vehicle model. It has no
+attitude dynamics (the commanded attitude is applied at once), no rotors and no autopilot, so
+its figures say how the law tracks, not how the vehicle flies (the JSBSim world in sitl/world.py
+does that). It imports controller/ (the reverse never happens: the controller stays pure).
 
 Plant (the issue's): m p̈ = U_applied − m g e3 − F_f(ṗ) − F(t), true mass = nominal,
 with F_f(v) = lin ⊙ v + quad ⊙ v|v| (the vehicle config's drag) and
