@@ -26,7 +26,7 @@ async def pump(reader: asyncio.StreamReader, writer: asyncio.StreamWriter, delay
                 break
             wait = due - time.monotonic()
             if wait > 0:
-                await asyncio.sleep(wait)
+                await asyncio.sleep(wait)  # not a wait: the latency this relay adds is its job
             writer.write(data)
             await writer.drain()
         writer.close()

@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
-import random
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -26,12 +23,18 @@ SHORT_FIGURE8 = (
     "mission.settle_s=1",
     "mission.approach_s=2",
 )
-MAX_ERROR_M = 0.30  # loose: a few times the paper's DNN-RISE max errors, far below a lost vehicle
-
-
-def free_instance() -> int:
-    # MAVLink ports are 14030/14280/14540/14550/14580/18570 + N; a range apart from tests/e2e's 100..3000.
-    return random.Random(os.getpid() ^ time.time_ns()).randrange(3000, 6000)
+# DNN-RISE's tracking error bounds for SHORT_FIGURE8, per axis, in metres. Measured with `uam fly`
+# (the compose topology flies the same lockstep run: seed 0 gave the same digits through the router),
+#   for s in 0 1 2 3 4; do bash scripts/uam fly figure8 --seed $s --controller {dnn-rise,pd} \
+#     --set mission.settle_s=1 --set mission.approach_s=2 --set mission.tracking_duration_s=10 \
+#     --set "mission.tracking_window_s=[3,10]"; done          (2026-12-18, on 12eeaa4)
+#   DNN-RISE max x/y/z 0.115-0.216 / 0.127-0.149 / 0.025-0.035, mean 0.066-0.088 / 0.049-0.071 / 0.0065-0.0084
+#   PD       max x/y/z 0.296-0.311 / 0.009-0.021 / 0.105-0.112, mean 0.183-0.193 / 0.005-0.010 / 0.061-0.066
+# Each bound sits 15-80 % above DNN-RISE's spread over the seeds and, along x and z (where the arms
+# disturb the vehicle, docs/results.md), clearly below PD's figures: a PD-like flight fails. Along y
+# PD is better (RISE's limit cycle, docs/results.md), so y only bounds the limit cycle.
+MAX_ERROR_M = {"x": 0.25, "y": 0.20, "z": 0.06}
+MEAN_ERROR_M = {"x": 0.12, "y": 0.10, "z": 0.015}
 
 
 def client_config_file(tmp: Path, endpoint: str) -> Path:
@@ -91,4 +94,6 @@ def assert_short_figure8(result: dict, logs: Path) -> None:
     assert result["mission"] == "figure8" and result["pacing"] == "lockstep"
     tr = result["tracking"]
     assert tr["samples"] >= 600, tr  # 7 s window of 100 Hz mocap
-    assert all(tr["max_m"][a] < MAX_ERROR_M for a in "xyz"), tr
+    over = {f"{kind} {a}": (tr[f"{kind}_m"][a], bound[a]) for kind, bound in (("max", MAX_ERROR_M), ("mean", MEAN_ERROR_M))
+            for a in "xyz" if not tr[f"{kind}_m"][a] < bound[a]}
+    assert not over, (over, tr)  # (measured, bound) per axis over its bound

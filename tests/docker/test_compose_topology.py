@@ -20,13 +20,12 @@ from tests.docker.helpers import (
     SHORT_FIGURE8,
     assert_short_figure8,
     client_config_file,
-    free_instance,
     read_report,
     router_spec,
     rx_grace_used,
     stack_specs,
 )
-from tests.ports import free_tcp_port
+from tests.support.ports import free_instance, free_port
 from uam.stack import PROCESSES, ComposeTopology
 from uam.supervisor import StopReason, Supervisor
 
@@ -34,7 +33,7 @@ pytestmark = pytest.mark.slow
 
 
 def test_short_figure8_in_the_compose_topology(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     topo = ComposeTopology(zenoh_config_file=str(client_config_file(tmp_path, endpoint)), sitl_host="127.0.0.1",
                            bridge_host="127.0.0.1", gcs_host="127.0.0.1", instance=free_instance(),
                            runs_dir=str(tmp_path / "runs"))

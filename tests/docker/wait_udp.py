@@ -33,7 +33,7 @@ def main() -> int:
         if time.monotonic() > deadline:
             print(f"wait_udp: UDP port {port} not bound within 120 s", file=sys.stderr)
             return 3
-        time.sleep(0.05)
+        time.sleep(0.05)  # not a wait: this child stands in for compose's healthcheck, which polls too (a bound port raises no event)
     os.execvp(cmd[0], cmd)
     return 0  # not reached
 
