@@ -6,9 +6,10 @@ plus 3 × 0.3 N sinusoids at 0.05–0.31 Hz), the arms' CoM reaction for a
 periodic arm motion, 15 ms latency, mocap noise. 100 Hz control, the paper's
 figure-eight and spiral, 60 s, errors over [10, 50] s (DESIGN.md's window).
 
-Claim (issue 5): DNN-RISE's mean and max error are each ≥ 30 % below PD's on
-every axis. RISE alone (f̂_d ≡ 0) flies too, so the table shows what the DNN
-itself adds; run with ``-s`` to see it.
+Claim (issue 5): DNN-RISE's mean and max error are each below PD's on every axis, by ≥ 30 %;
+docs/controller.md documents 88-96 % on this plant, and that is what is held here (below).
+RISE alone (f̂_d ≡ 0) flies too, so the table shows what the DNN itself adds; run with ``-s``
+to see it.
 """
 
 from __future__ import annotations
@@ -23,6 +24,15 @@ from tests.controller import ctl_pointmass as plant
 
 SCENARIO = plant.PlantScenario(seed=0)
 KINDS = ("dnn-rise", "rise", "pd")
+# docs/controller.md "Closed loop" (this test, seed 0; deterministic, the same code gives the same
+# digits): DNN-RISE below PD by 87.9-92.3 % in max error and 92.3-95.9 % in mean error, every axis,
+# both references; 30 % would pass a controller six times worse. A broken advantage shows far below
+# 80 %: with no disturbance force in the scenario (drag and arm reaction only) it is -14 % / -35 %
+# (bench/gamma_sweep.py --variants). 80 % leaves 8 points under the documented minimum.
+MIN_REDUCTION_VS_PD = 0.80
+# DNN-RISE's own max error 4.3-9.9 mm on every axis here; RISE alone, worst of the Γ sweep's runs,
+# 10.5 mm; PD 54-86 mm.
+MAX_ERROR_M = 0.015
 
 
 @pytest.fixture(scope="module")
@@ -46,12 +56,13 @@ def results():
 
 
 @pytest.mark.parametrize("traj", ("figure8", "spiral"))
-def test_dnn_rise_beats_pd_by_30_percent_on_every_axis_mean_and_max(results, traj):
+def test_dnn_rise_beats_pd_by_the_documented_margin_on_every_axis_mean_and_max(results, traj):
     d, p = results[(traj, "dnn-rise")], results[(traj, "pd")]
     assert not d.diverged and not p.diverged
-    max_ok = [bool(d.max_m[ax] <= 0.7 * p.max_m[ax]) for ax in range(3)]
-    mean_ok = [bool(d.mean_m[ax] <= 0.7 * p.mean_m[ax]) for ax in range(3)]
-    assert max_ok == [True] * 3 and mean_ok == [True] * 3
+    reduction = {f"{stat} {'xyz'[ax]}": float(1.0 - getattr(d, stat)[ax] / getattr(p, stat)[ax])
+                 for stat in ("max_m", "mean_m") for ax in range(3)}
+    assert all(r >= MIN_REDUCTION_VS_PD for r in reduction.values()), reduction
+    assert bool(np.all(d.max_m < MAX_ERROR_M)), d.max_m
 
 
 @pytest.mark.parametrize("traj", ("figure8", "spiral"))
