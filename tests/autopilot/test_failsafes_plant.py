@@ -97,15 +97,52 @@ def test_vision_loss_lands_softly(cfg_factory) -> None:
     assert loop.run(5.0, until=lambda l: not l.ap.commander.armed)
 
 
-def test_geofence_breach_holds(cfg_factory) -> None:
+FENCE_X_M = 1.0
+# The breach is decided on the estimate, once per IMU sample (sitl.imu_rate_hz 250: every 4 ms); the
+# estimate (GPS fixes at 10 Hz, no noise here, IMU prediction between them) lagged the truth by 1.4 mm.
+# Measured (this test, 2026-12-18): the truth crossed x = 1 m at 2.06 m/s and the switch to hold came
+# 2.0 ms later (x = 1.0045 m one 1 ms physics step after it). Bound: 10 ms at the speed of the
+# crossing (2 cm here): one commander period plus 6 ms of estimator lag.
+DETECTION_LATENCY_MAX_S = 0.010
+# The hold point is PX4's hold with braking distance (navigator.py): position + 0.3 s x velocity at
+# the switch, 0.62 m past the fence here. The vehicle overshoots it (max x 2.27 m, braking from
+# 2.06 m/s) and is back at it 6 s after the breach, settled 8 s after it: measured 8-15 s after it
+# in 1 s windows, mean within 4 mm of the hold point, std 0.2-1.1 mm (no noise in this plant).
+# Bounds over 8-11 s: 1 cm and 5 mm.
+BRAKING_S = 0.3
+SETTLE_S = 8.0
+HOLD_OFFSET_MAX_M = 0.01
+HOLD_STD_MAX_M = 0.005
+
+
+def test_geofence_breach_holds_at_the_fence(cfg_factory) -> None:
     cfg = cfg_factory("sitl.position_source=gps", "sitl.geofence.box_min_ned_m=[-5,-5,-10]",
-                      "sitl.geofence.box_max_ned_m=[1.0,5,1]")
+                      f"sitl.geofence.box_max_ned_m=[{FENCE_X_M},5,1]")
     loop = _airborne(cfg)
     ap, c = loop.ap, loop.ap.commander
     p = _offboard(loop)
-    _stream(loop, lambda: OffboardSetpoint("position", ap.t_us, pos=(3.0, p[1], p[2]), yaw=0.0), 6.0)
-    assert c.mode == cm.AUTO_LOITER and c.failsafe == "geofence breached"
-    assert loop.plant.p[0] < 2.0
+    toward = lambda: OffboardSetpoint("position", ap.t_us, pos=(3.0, p[1], p[2]), yaw=0.0)  # noqa: E731
+    # towards x = 3 m in offboard, setpoints at 20 Hz, one physics step (1 ms) at a time until the breach
+    t_end = loop.t + 6.0
+    while c.mode == cm.OFFBOARD and loop.t < t_end:
+        if loop.n % 50 == 0:
+            ap.set_offboard(toward())
+        loop.step()
+    x_switch, v_switch = float(loop.plant.p[0]), float(loop.plant.vel[0])
+    assert c.mode == cm.AUTO_LOITER and c.failsafe == "geofence breached", (c.mode, x_switch)
+    assert v_switch > 1.0, v_switch  # flying at the fence, not creeping: the latency bound means something
+    assert FENCE_X_M <= x_switch <= FENCE_X_M + v_switch * DETECTION_LATENCY_MAX_S, (x_switch, v_switch)
+    hold_x = ap.nav._hold[0]
+    assert hold_x == pytest.approx(x_switch + BRAKING_S * v_switch, abs=0.01), (hold_x, x_switch, v_switch)
+    _stream(loop, toward, SETTLE_S)  # the offboard stream goes on: a hold after a breach does not return to it
+    xs: list[float] = []
+    for _ in range(300):  # 3 s, every 10 ms
+        loop.run(0.01)
+        xs.append(float(loop.plant.p[0]))
+    mean = sum(xs) / len(xs)
+    std = math.sqrt(sum((x - mean) ** 2 for x in xs) / len(xs))
+    assert c.mode == cm.AUTO_LOITER
+    assert abs(mean - hold_x) < HOLD_OFFSET_MAX_M and std < HOLD_STD_MAX_M, (mean, std, hold_x)
 
 
 def test_invalid_setpoints_rejected_state_kept(cfg_factory) -> None:
