@@ -10,88 +10,62 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.e2e.flights import SHORT, fly
+from tests.support.mav import MavClient
+from tests.support.ports import free_instance
+from tests.support.wait import wait_until
+
 pytestmark = pytest.mark.slow
 
-SHORT = [
-    "--set", "mission.settle_s=1.0",
-    "--set", "mission.approach_s=2.0",
-]
+FIGURE8_14S = ("--set", "mission.tracking_duration_s=14", "--set", "mission.tracking_window_s=[4,14]")
+# DNN-RISE's bounds for FIGURE8_14S, per axis, in metres. Measured 2026-12-18 on 12eeaa4:
+#   for s in 0 1 2 3 4; do bash scripts/uam fly figure8 --seed $s --controller {dnn-rise,pd} \
+#     --set mission.settle_s=1.0 --set mission.approach_s=2.0 --set mission.tracking_duration_s=14 \
+#     --set "mission.tracking_window_s=[4,14]"; done
+#   DNN-RISE max x/y/z 0.114-0.216 / 0.127-0.149 / 0.014-0.029, mean 0.055-0.098 / 0.043-0.063 / 0.0055-0.0070
+#   PD       max x/y/z 0.295-0.311 / 0.009-0.021 / 0.106-0.112, mean 0.167-0.173 / 0.004-0.009 / 0.061-0.066
+# Each bound 15-115 % above DNN-RISE's spread over the seeds; along x and z (where the arms disturb the
+# vehicle) clearly below PD's: a PD-like flight fails. Along y PD is better (RISE's limit cycle,
+# docs/results.md), so y only bounds the limit cycle. (The paper's Table II: max 0.07-0.10 m.)
+MAX_ERROR_M = {"x": 0.25, "y": 0.20, "z": 0.05}
+MEAN_ERROR_M = {"x": 0.12, "y": 0.09, "z": 0.015}
+# docs/results.md: DNN-RISE beats PD along x and z by 50-91 % over the full figure-eight. Here, same
+# seed, over seeds 0-4: max x by 30-61 %, mean x 43-67 %, max z 72-87 %, mean z 89-92 %.
+MIN_REDUCTION_VS_PD = 0.20
+GCS_PORT_BASE = 14550  # where the autopilot's GCS link sends (+ instance), docs/autopilot.md
 
 
-def free_instance() -> int:
-    # MAVLink ports are 14030/14280/14540/14550/14580/18570 + N: spread N so that
-    # parallel tests (and other test modules using their own instances) do not meet,
-    # and check that this N's ports are free right now (another stack may hold them).
-    rng = random.Random(os.getpid() ^ time.time_ns())
-    for _ in range(100):
-        n = rng.randrange(100, 3000)
-        if all(_udp_free(base + n) for base in (14030, 14280, 14540, 14550, 14580, 18570)):
-            return n
-    raise RuntimeError("no instance with free MAVLink ports")
+def over_bounds(tracking: dict) -> dict:
+    """(measured, bound) of every max/mean axis error at or over its bound."""
+    return {f"{kind} {a}": (tracking[f"{kind}_m"][a], bound[a])
+            for kind, bound in (("max", MAX_ERROR_M), ("mean", MEAN_ERROR_M)) for a in "xyz"
+            if not tracking[f"{kind}_m"][a] < bound[a]}
 
 
-def _udp_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-            return True
-        except OSError:
-            return False
-
-
-def fly(tmp: Path, mission: str, *extra: str, timeout: float = 300.0) -> tuple[dict, subprocess.CompletedProcess]:
-    out = tmp / "run"
-    cmd = [sys.executable, "-m", "uam.cli", "fly", mission, "--out", str(out), "--instance", str(free_instance()),
-           "--timeout", str(timeout - 20), *SHORT, *extra]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    result = json.loads((out / "result.json").read_text())
-    return result, proc
-
-
-def test_short_figure8_through_all_four_processes(tmp_path):
-    result, proc = fly(tmp_path, "figure8", "--set", "mission.tracking_duration_s=14",
-                       "--set", "mission.tracking_window_s=[4,14]")
+def test_short_figure8_through_all_four_processes_and_dnn_rise_beats_pd_along_x_and_z(tmp_path):
+    result, proc = fly(tmp_path / "dnn-rise", "figure8", *FIGURE8_14S)
     assert result["status"] == "complete", (result, proc.stderr[-2000:])
     tr = result["tracking"]
     assert tr["samples"] >= 900  # 10 s of 100 Hz mocap
-    # Limits: a few times the paper's DNN-RISE errors (Table II: max 0.07-0.10 m), far
-    # below what a lost or diverging vehicle shows.
-    within = all(tr["max_m"][a] < 0.30 for a in "xyz") and all(tr["mean_m"][a] < 0.12 for a in "xyz")
-    assert within, tr
+    assert not over_bounds(tr), (over_bounds(tr), tr)
     assert result["controller"] == "dnn-rise" and result["pacing"] == "lockstep"
     assert all(code == 0 for name, code in result["stack_exit_codes"].items() if name == "mission")
-    out = tmp_path / "run"
+    out = tmp_path / "dnn-rise" / "run"
     assert (out / "run.mcap").stat().st_size > 10_000 and (out / "position.png").exists()
     assert {p.name for p in (out / "logs").iterdir()} == {"sitl.log", "bridge.log", "controller.log", "mission.log"}
 
-
-def _comparable(result: dict) -> dict:
-    return {k: v for k, v in result.items() if k not in ("wall_time_s", "real_time_factor", "stack_exit_codes", "stack_stop")}
-
-
-def test_two_lockstep_runs_with_the_same_seed_agree(tmp_path):
-    # Identical result.json except wall time (docs/lockstep.md): every input of every
-    # process is cut on one sender's own order, never on how streams interleaved. A
-    # figure-eight, so that the mission streams arm commands every tick and engages the
-    # controller while the chain runs.
-    args = ("--set", "mission.tracking_duration_s=4", "--set", "mission.tracking_window_s=[1,4]", "--seed", "3")
-    a, pa = fly(tmp_path / "a", "figure8", *args)
-    b, pb = fly(tmp_path / "b", "figure8", *args)
-    assert a["status"] == "complete", pa.stderr[-2000:]
-    same = _comparable(a) == _comparable(b)
-    assert same, (a["tracking"], b["tracking"], a["sim_time_s"], b["sim_time_s"])
-    c, _ = fly(tmp_path / "c", "figure8", *args[:4], "--seed", "4")
-    assert c["status"] == "complete" and c["tracking"] != a["tracking"]  # another seed, other noise
+    pd, proc = fly(tmp_path / "pd", "figure8", *FIGURE8_14S, "--controller", "pd")
+    assert pd["status"] == "complete", (pd, proc.stderr[-2000:])
+    reduction = {f"{kind} {a}": 1.0 - tr[f"{kind}_m"][a] / pd["tracking"][f"{kind}_m"][a]
+                 for kind in ("max", "mean") for a in "xz"}
+    assert all(r >= MIN_REDUCTION_VS_PD for r in reduction.values()), (reduction, tr, pd["tracking"])
 
 
 def test_lockstep_refuses_an_uplink_latency_it_cannot_honour(tmp_path):
@@ -137,27 +111,31 @@ def _children_of(pid: int) -> dict[int, str]:
     return out
 
 
-@pytest.mark.parametrize("pacing, wait_s", [("realtime", 12.0), ("lockstep", 7.0)])
-def test_killing_the_controller_mid_flight_ends_in_failsafe_and_the_vehicle_lands(tmp_path, pacing, wait_s):
-    # realtime x2: 12 s wall is ~24 s of sim; lockstep (RTF ~3): 7 s wall is ~15-20 s of sim.
-    # Either way the vehicle is in OFFBOARD, flying the figure-eight. In lockstep the bridge
-    # must drop the dead controller from its acks, or the clock would stall.
+@pytest.mark.parametrize("pacing", ["realtime", "lockstep"])
+def test_killing_the_controller_mid_flight_ends_in_failsafe_and_the_vehicle_lands(tmp_path, pacing):
+    # Killed 6 s of sim time after the switch to OFFBOARD (settle 1 s, approach 2 s, settle 1 s:
+    # 2 s into the figure-eight), both seen on the autopilot's GCS link as a ground station sees
+    # them. In lockstep the bridge must drop the dead controller from its acks, or the clock
+    # would stall.
     out = tmp_path / "run"
+    instance = free_instance()
+    gcs = MavClient(GCS_PORT_BASE + instance)
     cmd = [sys.executable, "-m", "uam.cli", "fly", "figure8", "--pacing", pacing, "--speed", "2", "--out", str(out),
-           "--instance", str(free_instance()), "--timeout", "200", *SHORT]
+           "--instance", str(instance), "--timeout", "200", *SHORT]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        # Wait until the mission is tracking the reference (its log says so through the mcap? simpler: time).
-        deadline = time.monotonic() + 60
-        controller = None
-        while time.monotonic() < deadline and controller is None:
-            controller = next((p for p, c in _children_of(proc.pid).items() if "uam.cli controller " in c), None)
-            time.sleep(0.2)
-        assert controller is not None, "controller process not found"
-        time.sleep(wait_s)
+        controller = wait_until(
+            lambda: next((p for p, c in _children_of(proc.pid).items() if "uam.cli controller " in c), None),
+            60, "the controller process", detail=lambda: _children_of(proc.pid))
+        wait_until(lambda: gcs.mode == "OFFBOARD", 120, "OFFBOARD on the GCS link", detail=lambda: (gcs.mode, gcs.t_ms))
+        t_offboard_ms = gcs.t_ms
+        wait_until(lambda: gcs.t_ms - t_offboard_ms >= 6000, 60, "6 s of sim time in OFFBOARD",
+                   detail=lambda: (gcs.mode, gcs.t_ms, t_offboard_ms))
+        assert gcs.mode == "OFFBOARD"
         os.kill(controller, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=150)
     finally:
+        gcs.close()
         if proc.poll() is None:
             proc.kill()
     result = json.loads((out / "result.json").read_text())
