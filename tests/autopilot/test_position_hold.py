@@ -18,6 +18,21 @@ from uam.frames import quat_to_euler_zyx, wrap_pi, yaw_enu_to_ned
 
 NO_GPS_NOISE = ("scenario.gps_vert_noise_m=0", "scenario.gps_noise_m=0", "scenario.gps_vel_noise_mps=0")
 
+# Measured 2026-12-18 on 12eeaa4 (these tests' scenarios in-process; the hold after takeoff also at
+# ENU yaw 2.0 and -1.0): horizontal excursion 0.186-0.192 m, heading error 0.037-0.038 deg, final
+# heading error <= 0.016 deg. With the NED-yaw-0 bug: 16 m at 45 deg tilt, a 90 deg heading error.
+HORIZONTAL_EXCURSION_MAX_M = 0.30
+HEADING_ERROR_MAX_DEG = 0.5
+# Sag after attitude offboard, max |z - z at the switch| over 5 s of hold: 2.8 cm (mass 1.1), 4.1 cm
+# (0.9), 3.1 / 4.1 cm at 1.05 / 0.95 (docs/autopilot.md still says 1-2 cm). Integrator reset at every
+# attitude setpoint (the bug): 11-16 cm.
+SAG_MAX_M = 0.05
+# Default GPS noise, 20 s of hold 15 s after takeoff, seeds 0-5: z std 0.025-0.057 m (docs/autopilot.md:
+# 2.5-6 cm), seed 3 0.057 and seed 4 0.032; with the old height gain (0.35/s) seed 3 gave 0.10 m.
+# Hold height 1.19-1.89 m for 1.5 m (home from the fixes averaged at rest: 3 sigma of that average is 0.5 m).
+Z_STD_MAX_M = 0.08
+HOLD_HEIGHT_TOLERANCE_M = 0.5
+
 
 class World:
     def __init__(self, cfg) -> None:
@@ -62,9 +77,10 @@ def test_gps_hold_after_takeoff_stays_put_with_the_true_heading(cfg_factory, yaw
             worst[1] = max(worst[1], abs(wrap_pi(w.ap.est.yaw() - quat_to_euler_zyx(t.q_ned_frd)[2])))
 
         w.run(8.0, each)
-        assert worst[0] < 0.7, f"horizontal excursion {worst[0]:.2f} m"
-        assert math.degrees(worst[1]) < 3.0, f"heading error {math.degrees(worst[1]):.1f} deg"
-        assert abs(wrap_pi(quat_to_euler_zyx(w.truth().q_ned_frd)[2] - yaw_enu_to_ned(yaw_enu))) < math.radians(3.0)
+        assert worst[0] < HORIZONTAL_EXCURSION_MAX_M, f"horizontal excursion {worst[0]:.3f} m"
+        assert math.degrees(worst[1]) < HEADING_ERROR_MAX_DEG, f"heading error {math.degrees(worst[1]):.3f} deg"
+        final = abs(wrap_pi(quat_to_euler_zyx(w.truth().q_ned_frd)[2] - yaw_enu_to_ned(yaw_enu)))
+        assert math.degrees(final) < HEADING_ERROR_MAX_DEG, f"final heading off by {math.degrees(final):.3f} deg"
     finally:
         w.close()
 
@@ -104,7 +120,7 @@ def test_hold_after_attitude_offboard_does_not_sag(cfg_factory, mass_scale) -> N
         assert modes[i] == cm.AUTO_LOITER and c.failsafe == "offboard signal lost"
         after = z[i:i + 500]  # 5 s of hold
         dev = max(abs(x - z[i]) for x in after)
-        assert dev < 0.05, f"z excursion {dev:.3f} m after the switch to hold"
+        assert dev < SAG_MAX_M, f"z excursion {dev:.3f} m after the switch to hold"
     finally:
         w.close()
 
@@ -129,7 +145,7 @@ def test_gps_hold_height_and_wander_with_gps_noise(cfg_factory, seed) -> None:
         mean = sum(zs) / len(zs)
         std = math.sqrt(sum((z - mean) ** 2 for z in zs) / len(zs))
         assert c.mode == cm.AUTO_LOITER and not c.landed
-        assert abs((z_rest - mean) - 1.5) < 0.5, f"holds at {z_rest - mean:.2f} m for a 1.5 m takeoff"
-        assert std < 0.08, f"z std {std:.3f} m"
+        assert abs((z_rest - mean) - 1.5) < HOLD_HEIGHT_TOLERANCE_M, f"holds at {z_rest - mean:.2f} m for a 1.5 m takeoff"
+        assert std < Z_STD_MAX_M, f"z std {std:.3f} m"
     finally:
         w.close()
