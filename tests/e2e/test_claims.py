@@ -18,7 +18,7 @@ PLACEMENT_ERROR_MAX_M = 0.04
 
 def test_grasp_flown_end_to_end_delivers_the_rod_within_the_documented_placement_error(tmp_path):
     # As documented: the default config (the grasp's own phases; shortened settle and approach,
-    # tried, end `aborted`: the claim is about this mission as it is flown).
+    # tried once, ended `aborted`: the claim is about this mission as it is flown).
     result, proc = fly(tmp_path, "grasp", "--seed", "0", timeout=240, short=False)
     assert result["status"] == "complete", (result, proc.stderr[-2000:])
     assert result["controller"] == "dnn-rise" and result["pacing"] == "lockstep"
@@ -49,7 +49,7 @@ def test_uam_compare_twice_gives_the_same_compare_json_except_wall_clock_figures
 
 # docs/bridge.md ("Why it is on now"): realtime `uam fly takeoff` with the fast path, 0 stale
 # setpoints and 0 watchdog timeouts. Measured here (2026-12-18, 12eeaa4, load 10-12 from other
-# work on the 2 cores): 3 of 3 runs 0 and 0, about 1520 setpoints forwarded, 21-23 s of wall time.
+# work on the 2 cores): 3 of 3 runs 0 and 0, 1519-1632 setpoints forwarded, 21-23 s of wall time.
 def test_realtime_takeoff_has_no_stale_setpoints_and_no_watchdog_timeouts(tmp_path):
     result, proc = fly(tmp_path, "takeoff", "--pacing", "realtime", "--set", "mission.tracking_window_s=[1,6]")
     assert result["status"] == "complete", (result, proc.stderr[-2000:])
