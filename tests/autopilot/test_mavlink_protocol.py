@@ -307,7 +307,7 @@ def test_garbage_frames_dropped_and_counted_vehicle_keeps_flying() -> None:
         assert (st1.errors_comm - st0.errors_comm) % 65536 >= n
         assert sp.alive()
         assert c.armed and c.mode == "AUTO.LOITER" and c.landed_state == M.MAV_LANDED_STATE_IN_AIR, "garbage must never become a kill"
-        assert c.recv("LOCAL_POSITION_NED", 1.0).z == pytest.approx(z0, abs=0.4)
+        assert c.recv("LOCAL_POSITION_NED", 1.0).z == pytest.approx(z0, abs=0.25)  # GPS hold: z std 3.5-4.5 cm, two samples differ by up to 0.18 m (seeds 0-5)
         assert c.command(31999).result == M.MAV_RESULT_UNSUPPORTED
         gcs.close()
     finally:
