@@ -180,6 +180,17 @@ class BridgeNode:
                 ep.close()
             raise
         self.fcu = self.endpoints["fcu"]
+        # With signing on, the endpoints whose frames are verified with the key: the FCU's always,
+        # and every forwarding endpoint that anyone can talk to (docs/bridge.md "Who is the peer"),
+        # so that the bridge never signs a stranger's frames for the FCU. One verifier each: its
+        # counters say where a refused frame came from.
+        self.verifiers: dict[str, Verifier] = {}
+        if self.verifier is not None:
+            for name, ep in self.endpoints.items():
+                if ep is self.fcu:
+                    self.verifiers[name] = self.verifier
+                elif ep.open_to_anyone:
+                    self.verifiers[name] = Verifier(key)
         self.framers: dict[str, Framer] = {}
         self.router = Router(b.system_id, b.component_id)
 
@@ -499,27 +510,56 @@ class BridgeNode:
         if framer is None:
             framer = self.framers[link] = Framer()
         frames = framer.feed(data, datagram)
-        if frames and addr is not None:
-            ep.accept_peer(addr)  # only a sender of valid MAVLink becomes the peer
         for frame in frames:
             try:
-                self._on_frame(ep, link, frame, now)
+                if self._admit(ep, frame, addr):
+                    self._on_frame(ep, link, frame, now)
             except Exception:  # a bug in handling one frame must not stop the link
                 log.exception("%s: frame msgid %d", link, frame.msgid)
                 self.c["frame_exceptions"] += 1
         return bool(frames)
 
+    def _admit(self, ep: Endpoint, f: Frame, addr: object) -> bool:
+        """The peer rule, the same for every endpoint (docs/bridge.md "Who is the peer"): may this
+        CRC-valid frame from ``addr`` (None on tcp/serial) be acted on, and does it make ``addr`` the peer?
+
+        1. A remote named in the URL is kept: a frame from any other sender is dropped before
+           anything looks at it (no peer change, no routing, no verifier state).
+        2. With signing on, a verified endpoint (the FCU's; a forwarding one anyone can reach)
+           takes a frame only if it passes the signature check (signed with the key, fresh
+           timestamp) or is unsigned and allowlisted (as PX4). Only a signed frame may make its
+           sender the peer; an allowlisted unsigned frame from a sender that is not the peer
+           is dropped: otherwise a stranger's unsigned HEARTBEAT would take the link.
+        3. Otherwise (no signing, or a trusted forwarding endpoint) every valid frame is taken and
+           a learnt remote follows its last sender (mavconn).
+        """
+        if addr is not None and ep.named_remote and not ep.is_peer(addr):
+            ep.drop_not_peer(addr, "the sender is not the remote named in the URL")
+            return False
+        verifier = self.verifiers.get(ep.name)
+        if verifier is None:
+            if addr is not None:
+                ep.accept_peer(addr)
+            return True
+        if not verifier.verify(f):
+            self.c[f"{ep.name}_rx_signing_rejected"] += 1
+            return False
+        if f.signed:
+            self.signer.observe(Verifier.timestamp_of(f))  # never sign older than a timestamp we accepted
+            if addr is not None:
+                ep.accept_peer(addr)
+            return True
+        if addr is None or ep.is_peer(addr):
+            return True
+        ep.drop_not_peer(addr, "unsigned frames do not make a peer with signing on")
+        return False
+
     def _on_frame(self, ep: Endpoint, link: str, f: Frame, now: float) -> None:
+        """An admitted frame (``_admit``): route it, and consume what the FCU sends the bridge."""
         from_fcu = ep is self.fcu
         self.c[f"rx_frames_{ep.name}"] += 1
         if from_fcu and f.sysid == self.b.target_system_id and f.compid == self.b.target_component_id:
             self._fcu_last_rx_seq = f.seq
-        if from_fcu and self.verifier is not None:
-            if not self.verifier.verify(f):
-                self.c["fcu_rx_signing_rejected"] += 1
-                return
-            if f.signed:
-                self.signer.observe(Verifier.timestamp_of(f))
         self.router.learn(link, f.sysid, f.compid)
         ts, tc = f.target()
         decision = self.router.route(link, ts, tc, self._all_links())
@@ -699,12 +739,12 @@ class BridgeNode:
         out["route_loops"] = self.router.loops
         for k, v in self.runner.counters.items():
             out[k] = v
-        if self.verifier is not None:
-            v = self.verifier
-            out["signing_rejected_unsigned"] = v.rejected_unsigned
-            out["signing_rejected_signature"] = v.rejected_signature
-            out["signing_rejected_timestamp"] = v.rejected_timestamp
-            out["signing_accepted"] = v.accepted
+        for name, v in self.verifiers.items():
+            pre = "signing" if name == "fcu" else f"{name}_signing"  # the FCU's keep their names
+            out[f"{pre}_rejected_unsigned"] = v.rejected_unsigned
+            out[f"{pre}_rejected_signature"] = v.rejected_signature
+            out[f"{pre}_rejected_timestamp"] = v.rejected_timestamp
+            out[f"{pre}_accepted"] = v.accepted
         zen_err = 0
         if self.inbox is not None:
             out["zenoh_rx"] = self.inbox.received

@@ -21,14 +21,22 @@ log = logging.getLogger(__name__)
 Chunk = tuple[str, bytes, bool, object]  # (link, data, is_datagram, sender address or None)
 RECONNECT_S = 1.0
 _MAX_DATAGRAMS_PER_WAKE = 256
+_NOT_PEER_LOG_MAX = 32  # senders logged by address; more are still counted (spoofed addresses must not flood the log)
 
 
 class Endpoint:
     def __init__(self, name: str, spec: EndpointSpec) -> None:
         self.name = name
         self.spec = spec
-        self.counters: dict[str, int] = {"rx_bytes": 0, "tx_bytes": 0, "tx_errors": 0, "tx_no_peer": 0}
+        # rx_not_peer: frames dropped by the peer rule (docs/bridge.md "Who is the peer")
+        self.counters: dict[str, int] = {"rx_bytes": 0, "tx_bytes": 0, "tx_errors": 0, "tx_no_peer": 0,
+                                         "rx_not_peer": 0}
         self.on_peer: Callable[[str, str], None] | None = None  # (link, description)
+        # udp:// with a remote host in the URL: only that address is heard (the peer never changes)
+        self.named_remote = False
+        # anyone who can reach the endpoint can talk on it (a learnt or broadcast UDP remote, a TCP
+        # server): with signing on, the bridge verifies its frames (bridge/node.py _admit)
+        self.open_to_anyone = False
 
     def read_fds(self) -> list[int]:
         return []
@@ -56,7 +64,15 @@ class Endpoint:
         return float("inf")
 
     def accept_peer(self, addr: object) -> None:
-        pass
+        """``addr`` sent a frame that may make it the peer (bridge/node.py ``_admit`` decides)."""
+
+    def is_peer(self, addr: object) -> bool:
+        """Is ``addr`` the peer? Links without sender addresses (tcp, serial) have nobody else on them."""
+        return True
+
+    def drop_not_peer(self, addr: object, why: str) -> None:
+        """A frame from ``addr`` dropped by the peer rule: counted always, logged once per sender."""
+        self.counters["rx_not_peer"] += 1
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -72,9 +88,12 @@ class Endpoint:
 
 
 class UdpEndpoint(Endpoint):
-    """udp:// (fixed or learnt remote) and udp-b:// (broadcast until a peer is seen).
+    """udp:// (named or learnt remote) and udp-b:// (broadcast until a peer is seen).
 
-    As mavconn: the remote is the last address a datagram came from.
+    A remote named in the URL is kept: nothing else is ever sent to, and frames from other
+    senders are dropped (``drop_not_peer``). A learnt remote (``udp://:14030@``, udp-b) is the
+    last sender the owner accepted as the peer (``accept_peer``): as mavconn without signing,
+    only a sender of correctly signed frames with signing on (docs/bridge.md "Who is the peer").
     """
 
     def __init__(self, name: str, spec: EndpointSpec) -> None:
@@ -94,7 +113,10 @@ class UdpEndpoint(Endpoint):
                 self.remote = info[0][4]
             except socket.gaierror as exc:
                 raise OSError(f"{spec.url}: cannot resolve remote host {spec.remote_host!r}: {exc}") from None
+        self.named_remote = spec.kind == "udp" and bool(spec.remote_host)
+        self.open_to_anyone = not self.named_remote
         self.peer_seen = False
+        self._not_peer_logged: set[tuple] = set()
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -119,14 +141,35 @@ class UdpEndpoint(Endpoint):
             out.append((self.name, data, True, addr))
         return out
 
+    def is_peer(self, addr: tuple) -> bool:
+        # (host, port) only: an AF_INET6 address also carries flow info and scope id
+        return self.remote is not None and tuple(addr[:2]) == tuple(self.remote[:2])
+
     def accept_peer(self, addr: tuple) -> None:
-        """The owner found valid MAVLink in a datagram from ``addr``: make it the remote
-        (as mavconn: the last sender), so that junk from elsewhere never hijacks the link."""
-        if addr != self.remote:
+        """The owner accepted a frame from ``addr`` as the peer's: a learnt remote follows it (as
+        mavconn: the last such sender); a named remote never changes."""
+        if self.named_remote:
+            return
+        if not self.is_peer(addr):
             old = self.remote
             self.remote = addr
             self._peer(self.name, f"peer {addr[0]}:{addr[1]}" + (f" (was {old[0]}:{old[1]})" if old else ""))
         self.peer_seen = True
+
+    def drop_not_peer(self, addr: tuple, why: str) -> None:
+        self.counters["rx_not_peer"] += 1
+        key = tuple(addr[:2])
+        if key in self._not_peer_logged:
+            return
+        if len(self._not_peer_logged) < _NOT_PEER_LOG_MAX:
+            self._not_peer_logged.add(key)
+            peer = f"{self.remote[0]}:{self.remote[1]}" if self.remote else "none yet"
+            log.warning("%s: frames from %s:%d dropped: %s (peer %s; counted in %s_rx_not_peer, "
+                        "logged once per sender)", self.name, key[0], key[1], why, peer, self.name)
+        elif len(self._not_peer_logged) == _NOT_PEER_LOG_MAX:
+            self._not_peer_logged.add(("more", 0))  # one line, then counted only
+            log.warning("%s: more than %d senders that are not the peer: no longer logged, still counted in "
+                        "%s_rx_not_peer", self.name, _NOT_PEER_LOG_MAX, self.name)
 
     def send(self, link: str, data: bytes) -> bool:
         if self.remote is None:
@@ -273,6 +316,7 @@ class TcpServerEndpoint(Endpoint):
         self.listener.bind((spec.bind_host, spec.bind_port))
         self.listener.listen(8)
         self.listener.setblocking(False)
+        self.open_to_anyone = True  # any client may connect
         self.clients: dict[str, _Stream] = {}
         self._by_fd: dict[int, str] = {}
         self._n = 0
