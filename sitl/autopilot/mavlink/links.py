@@ -7,9 +7,18 @@ then is the stream's timestamp advanced (pymavlink 2.4.50's check_signature
 stores the timestamp before verifying, so one forged far-future frame with a
 genuine sender's ids would lock that sender out).
 
+Peers (docs/autopilot.md "Signing"): a link sends to its configured remote and to
+the senders it learned (up to 8, forgotten after 10 s of silence). Without
+signing, any sender of a decodable frame is learned (as PX4 SITL). With signing,
+only a frame that passed the signature check (signed with the key, fresh
+timestamp) teaches or refreshes a peer; an allowlisted unsigned frame (HEARTBEAT,
+...) is handled only when it comes from the remote or a learned peer, and
+otherwise dropped and counted: a stranger's unsigned HEARTBEAT neither receives
+telemetry nor counts as a ground station.
+
 Wall time is used here only for the outgoing signing timestamp (MAVLink
-signing timestamps are wall-clock based: 10 us units since 2015-01-01); no
-autopilot logic depends on it.
+signing timestamps are wall-clock based: 10 us units since 2015-01-01) and for
+forgetting silent peers; no autopilot logic depends on it.
 """
 
 from __future__ import annotations
@@ -51,6 +60,9 @@ class LinkCounters:
     rx_bad_signature: int = 0
     rx_replay: int = 0
     rx_unsigned_allowed: int = 0
+    # allowlisted frames without a valid signature from a sender that is neither the remote nor a
+    # learned peer: dropped (already counted in rx_unsigned_dropped or rx_bad_signature)
+    rx_allowlisted_not_peer: int = 0
     tx_messages: int = 0
     tx_errors: int = 0
 
@@ -122,6 +134,10 @@ class MavlinkLink:
         self.name = name
         self.local_port = local_port
         self.remote = (remote_host, remote_port)
+        try:  # as recvfrom() reports it, to recognise the remote as a sender
+            self._remote_addr = (socket.gethostbyname(remote_host), remote_port)
+        except OSError:
+            self._remote_addr = self.remote
         self.signing = signing
         self.link_id = link_id & 0xFF
         self.counters = LinkCounters()
@@ -225,22 +241,32 @@ class MavlinkLink:
             self.counters.rx_datagrams += 1
             self.counters.rx_bytes += len(data)
             now = time.monotonic()
-            for msg in self._frames(data):
-                if addr not in self.peers and len(self.peers) >= 8:
-                    self._expire_peers(now)
-                if len(self.peers) < 8 or addr in self.peers:
-                    self.peers[addr] = now
+            for msg, authenticated in self._frames(data, addr):
+                if authenticated:  # without signing every frame; with signing a verified one only
+                    self._learn_peer(addr, now)
                 self.last_rx_wall = now
                 n += 1
                 handler(self, msg, addr)
         return n
+
+    def is_peer(self, addr: tuple[str, int]) -> bool:
+        """The configured remote or a learned peer: someone this link already sends to."""
+        return addr == self._remote_addr or addr in self.peers
+
+    def _learn_peer(self, addr: tuple[str, int], now: float) -> None:
+        if addr not in self.peers and len(self.peers) >= 8:
+            self._expire_peers(now)
+        if len(self.peers) < 8 or addr in self.peers:
+            self.peers[addr] = now
 
     def _expire_peers(self, now: float) -> None:
         for p, t in list(self.peers.items()):
             if now - t > 10.0:
                 del self.peers[p]
 
-    def _frames(self, data: bytes) -> Iterable[object]:
+    def _frames(self, data: bytes, addr: tuple[str, int]) -> Iterable[tuple[object, bool]]:
+        """The accepted messages of one datagram from ``addr``, each with whether it authenticates
+        its sender (may teach a peer): always without signing, a verified signature with it."""
         c = self.counters
         i = 0
         n = len(data)
@@ -304,31 +330,37 @@ class MavlinkLink:
             if msg is None:
                 c.rx_malformed += 1
                 continue
-            if self.signing is not None and not self._accept_signed(frame, msg, signed):
-                continue
+            authenticated = True
+            if self.signing is not None:
+                verdict = self._accept_signed(frame, msg, signed, addr)
+                if verdict is None:
+                    continue
+                authenticated = verdict == "signed"
             c.rx_messages += 1
-            yield msg
+            yield msg, authenticated
 
-    def _accept_signed(self, frame: bytes, msg, signed: bool) -> bool:
+    def _accept_signed(self, frame: bytes, msg, signed: bool, addr: tuple[str, int]) -> str | None:
+        """'signed' (verified), 'allowlisted' (accepted unsigned or badly signed, as PX4, from a
+        peer: handled, but it teaches no peer) or None (dropped and counted)."""
         c = self.counters
         msgid = msg.get_msgId()
+        verdict = "unsigned"
         if signed:
             verdict = self.signing.verify(frame, msg.get_srcSystem(), msg.get_srcComponent())
             if verdict == "ok":
-                return True
-            if msgid in UNSIGNED_ALLOWLIST:
-                c.rx_unsigned_allowed += 1
-                return True
-            if verdict == "bad":
-                c.rx_bad_signature += 1
-            else:
-                c.rx_replay += 1
-            return False
+                return "signed"
         if msgid in UNSIGNED_ALLOWLIST:
-            c.rx_unsigned_allowed += 1
-            return True
-        c.rx_unsigned_dropped += 1
-        return False
+            if self.is_peer(addr):
+                c.rx_unsigned_allowed += 1
+                return "allowlisted"
+            c.rx_allowlisted_not_peer += 1  # a stranger's HEARTBEAT: not acted on, no telemetry for it
+        if verdict == "unsigned":
+            c.rx_unsigned_dropped += 1
+        elif verdict == "bad":
+            c.rx_bad_signature += 1
+        else:
+            c.rx_replay += 1
+        return None
 
     def close(self) -> None:
         try:
