@@ -140,6 +140,11 @@ class Bench:
                           detail=lambda: {k: v for k, v in self.counters().items()
                                           if "not_peer" in k or k.startswith("signing") or "fcu_rx" in k})
 
+    def peer_changes(self) -> int:
+        """Peer changes so far (the learnt FCU's own first: a status may predate it, so wait for it)."""
+        return self.wait_counters(lambda c: c.get("event_endpoint_peer", 0) >= 1,
+                                  "the FCU learnt as the peer")["event_endpoint_peer"]
+
     def connected(self) -> None:
         self.states.wait(lambda m: m.connected, 15)
         wait_matched(self.pub, what="the bridge's setpoint subscriber")
@@ -255,7 +260,7 @@ def test_learnt_remote_without_signing_follows_the_last_valid_sender():
     try:
         b.connected()
         s = b.stranger
-        peers = b.counters()["event_endpoint_peer"]
+        peers = b.peer_changes()
         fcu.p.send_signal(signal.SIGSTOP)  # the FCU silent: the stranger's frame is the last one read
         try:
             s.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
@@ -332,7 +337,7 @@ def test_learnt_remote_with_signing_is_taken_only_by_a_correctly_signed_frame():
         old.close()
         # a correctly signed frame does make its sender the peer (the FCU silenced, so it is the last)
         keyed = Stranger(b.fcu_port, sysid=1, compid=1)
-        peers = b.counters()["event_endpoint_peer"]
+        peers = b.peer_changes()
         fcu.p.send_signal(signal.SIGSTOP)
         try:
             keyed.send(mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3), keyed.signer(key, now_signing_timestamp(), 7))
