@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import signal
 import socket
+import threading
 import time
 
 import pytest
@@ -115,6 +116,7 @@ class Bench:
 
     def __init__(self, bridge, bready, zport: int, procs: list) -> None:
         self.bridge = bridge
+        self.ready = bready
         self.procs = procs
         self.keys = Keys(bready["vehicle"])
         self.fcu_port = bready["endpoints"]["fcu"]["local"][1]
@@ -353,6 +355,55 @@ def test_learnt_remote_with_signing_is_taken_only_by_a_correctly_signed_frame():
         b.close()
 
 
+# ------------------------------------------------------------------ GCS/API endpoints with signing on
+def test_with_signing_forwarding_endpoints_never_sign_a_strangers_commands():
+    """The bridge signs what it forwards to the FCU. A named-remote GCS endpoint forwards its remote's
+    unsigned frames (signed on the FCU leg) and drops everyone else's; a learnt one takes only frames
+    signed with the key, so a host without it cannot get a command signed (docs/bridge.md)."""
+    named_gcs = Stranger(0, sysid=255, compid=190)  # the ground station the URL names (no key)
+    b, fcu = fake_fcu_bench(signing=True, named=True, extra_sets=(
+        "bridge.gcs_urls=['udp://127.0.0.1:0@127.0.0.1:%d','udp://127.0.0.1:0@']" % named_gcs.port,))
+    key = bytes.fromhex(KEY_HEX)
+    ports = {name: ep["local"][1] for name, ep in b.ready["endpoints"].items()}
+    try:
+        b.connected()
+
+        def commands_from(sysid: int) -> list[dict]:
+            return fcu.seen(lambda o: o.get("rx") == "COMMAND_LONG" and o["src"][0] == sysid)
+
+        arm = mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        request = mavlink2.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)
+        # the named endpoint: a stranger's ARM dropped, the named station's request forwarded and signed
+        intruder = Stranger(ports["gcs0"], sysid=66, compid=190)
+        named_gcs.target = ("127.0.0.1", ports["gcs0"])
+        intruder.send(arm)
+        named_gcs.send(request)  # read after the intruder's frame (one socket): the marker
+        rx = wait_until(lambda: commands_from(255), 10, "the named station's command at the FCU")[0]
+        assert rx["command"] == 512 and rx["signed"], rx
+        assert commands_from(66) == [], "a stranger's command was signed and sent to the FCU"
+        b.wait_counters(lambda c: c["gcs0_rx_not_peer"] >= 1, "the intruder's frame counted")
+        # the learnt endpoint: no key, nothing forwarded and no peer; with the key, forwarded
+        keyless = Stranger(ports["gcs1"], sysid=67, compid=190)
+        keyless.send(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+        keyless.send(arm)
+        keyed = Stranger(ports["gcs1"], sysid=68, compid=190)
+        keyed.send(request, keyed.signer(key, now_signing_timestamp(), 3))  # the marker (same socket)
+        rx = wait_until(lambda: commands_from(68), 10, "the keyed station's command at the FCU")[0]
+        assert rx["command"] == 512 and rx["signed"], rx
+        c = b.wait_counters(lambda c: c["gcs1_rx_not_peer"] >= 1 and c["gcs1_signing_rejected_unsigned"] >= 1,
+                            "the keyless frames counted")
+        assert (c["gcs1_rx_not_peer"], c["gcs1_signing_rejected_unsigned"]) == (1, 1)
+        assert commands_from(67) == [], "a command without the key was signed and sent to the FCU"
+        wait_until(lambda: keyed.got(mavlink2.MAVLINK_MSG_ID_COMMAND_ACK), 10, "the FCU's ACK at the keyed station")
+        assert keyless.drain() == 0, "the host without the key became the endpoint's peer"
+        assert intruder.drain() == 0
+    finally:
+        for x in (named_gcs, locals().get("intruder"), locals().get("keyless"), locals().get("keyed")):
+            if x is not None:
+                x.close()
+        b.close()
+
+
 # ------------------------------------------------------------------ the same against `uam sitl`
 @pytest.mark.timeout(120)
 def test_stranger_never_takes_the_signed_link_to_uam_sitl():
@@ -382,13 +433,25 @@ def test_stranger_never_takes_the_signed_link_to_uam_sitl():
         assert api.set_param("COM_OF_LOSS_T", 30.0) is not None
         ack = api.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE_TARGET, 10_000)
         assert ack is not None and ack.result == mavlink2.MAV_RESULT_ACCEPTED
-        for _ in range(10):  # the bridge's and PX4's offboard rule: setpoints streaming first
-            b.publish(0)
-            time.sleep(0.02)  # not a wait: pacing the setpoint stream at 50 Hz
-        r = call_service(b.session, b.keys.fcu_cmd_offboard, OffboardRequest(t_us=0, seq=0, engage=True), 10)
-        assert r.result is ServiceResult.OK and r.mav_result == 0, r.reason
-        r = call_service(b.session, b.keys.fcu_cmd_arm, ArmRequest(t_us=0, seq=0, arm=True), 10)
-        assert r.result is ServiceResult.OK and r.mav_result == 0, r.reason
+        # OFFBOARD (and arming in it) needs setpoints streaming, as a controller does, while the requests go
+        stop = threading.Event()
+
+        def stream() -> None:
+            while not stop.is_set():
+                b.publish(0)
+                time.sleep(0.02)  # not a wait: pacing the setpoint stream at 50 Hz
+
+        streamer = threading.Thread(target=stream, daemon=True)
+        streamer.start()
+        try:
+            wait_until(lambda: b.counters().get("setpoint_forwarded", 0) >= 5, 10, "setpoints streaming")
+            r = call_service(b.session, b.keys.fcu_cmd_offboard, OffboardRequest(t_us=0, seq=0, engage=True), 10)
+            assert r.result is ServiceResult.OK and r.mav_result == 0, r.reason
+            r = call_service(b.session, b.keys.fcu_cmd_arm, ArmRequest(t_us=0, seq=0, arm=True), 10)
+            assert r.result is ServiceResult.OK and r.mav_result == 0, r.reason
+        finally:
+            stop.set()
+            streamer.join(5)
         s = b.stranger
 
         def target_is(i: int) -> bool:

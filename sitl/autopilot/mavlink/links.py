@@ -8,7 +8,8 @@ stores the timestamp before verifying, so one forged far-future frame with a
 genuine sender's ids would lock that sender out).
 
 Peers (docs/autopilot.md "Signing"): a link sends to its configured remote and to
-the senders it learned (up to 8, forgotten after 10 s of silence). Without
+the senders it learned (up to 8; when 8 are known, those silent for 10 s are
+forgotten). Without
 signing, any sender of a decodable frame is learned (as PX4 SITL). With signing,
 only a frame that passed the signature check (signed with the key, fresh
 timestamp) teaches or refreshes a peer; an allowlisted unsigned frame (HEARTBEAT,
