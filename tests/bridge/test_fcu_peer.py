@@ -204,11 +204,16 @@ def assert_not_acted_on(b: Bench) -> None:
 
 
 def stranger_log_lines(b: Bench) -> list[str]:
-    return [ln for ln in b.bridge.stderr if f"frames from 127.0.0.1:{b.stranger.port} dropped" in ln]
+    """The bridge's log lines about the stranger, once the first has come through the stderr reader."""
+    def lines():
+        return [ln for ln in b.bridge.stderr if f"frames from 127.0.0.1:{b.stranger.port} dropped" in ln]
+
+    wait_until(lines, 10, "the bridge's log line about the stranger")
+    return lines()
 
 
 # ------------------------------------------------------------------ the acceptance test (fake FCU)
-CASES = {  # id: (signing, named remote, which counters must account for every stranger frame)
+CASES = {  # id: (signing, named remote)
     "signing-named-remote": (True, True),
     "signing-learnt-remote": (True, False),
     "no-signing-named-remote": (False, True),
