@@ -4,7 +4,9 @@ the bridge's protocol tests until/besides `uam sitl`.
     python tests/bridge/fake_fcu.py --remote-port P [--port 0] [--key HEX] [--drop-commands N]
 
 Prints ``{"fake_fcu": "ready", "port": N}`` then one JSON line per message of
-interest it receives (``{"rx": NAME, "src": [sys, comp], ...fields}``).
+interest it receives (``{"rx": NAME, "src": [sys, comp], ...fields}``) and one per HEARTBEAT
+it sends (``{"tx": "HEARTBEAT", "n": k}``), all in the order it handled them, so a test can
+tell what the FCU had received before its k-th heartbeat.
 Commands: arm/disarm, DO_SET_MODE (OFFBOARD only while SET_ATTITUDE_TARGET
 streams > 2 Hz), takeoff, land, SET_MESSAGE_INTERVAL (really changes the
 stream), REQUEST_MESSAGE, params, TIMESYNC. Telemetry: a fixed known attitude
@@ -83,7 +85,8 @@ def main() -> int:
             try:
                 os.write(master, buf)
             except OSError:
-                pass
+                return False
+            return True
 
         emit({"fake_fcu": "ready", "pty": os.ttyname(slave)})
     else:
@@ -97,13 +100,14 @@ def main() -> int:
         def send(msg):
             nonlocal peer
             if peer is None:
-                return
+                return False
             buf = msg.pack(mav)
             mav.seq = (mav.seq + 1) % 256
             try:
                 sock.sendto(buf, peer)
             except OSError:
-                pass
+                return False
+            return True
 
         emit({"fake_fcu": "ready", "port": sock.getsockname()[1]})
 
@@ -123,9 +127,15 @@ def main() -> int:
     def boot_ms():
         return int((time.monotonic() - t0) * 1000) + args.boot_offset_ms
 
+    hb_sent = 0
+
     def heartbeat():
+        nonlocal hb_sent
         base = 1 | (128 if armed else 0)
-        send(mavlink2.MAVLink_heartbeat_message(2, 12, base, custom_mode, 4 if armed else 3, 3))
+        if not send(mavlink2.MAVLink_heartbeat_message(2, 12, base, custom_mode, 4 if armed else 3, 3)):
+            return
+        hb_sent += 1
+        emit({"tx": "HEARTBEAT", "n": hb_sent, "armed": armed, "custom_mode": custom_mode})
 
     def stream(msgid):
         if msgid == 31:
@@ -243,6 +253,7 @@ def main() -> int:
                 param_value(name)
         elif t == "PARAM_REQUEST_READ":
             name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
+            emit({"rx": t, "src": src, "name": name})
             if name in params:
                 param_value(name)
         elif t == "TIMESYNC":
