@@ -17,6 +17,7 @@ from bridge.msgs import (
     Pacing,
     encode,
 )
+from tests.support.wait import wait_until
 from uam.transport import SelectableEvent
 
 
@@ -59,9 +60,11 @@ def test_busy_owner_means_queued_and_woken_never_blocked():
     seen = []
     inbox, lock, wake = make(lambda name, m: seen.append(m.seq))
     with lock:  # the loop is working
-        t0 = time.monotonic()
-        inbox.on_raw("setpoint_attitude", sp(1))
-        assert time.monotonic() - t0 < 0.1  # did not wait for the lock
+        # a "Zenoh thread" delivers while the lock is held: it must return without it
+        feeder = threading.Thread(target=inbox.on_raw, args=("setpoint_attitude", sp(1)))
+        feeder.start()
+        feeder.join(10)  # a failure bound: a feeder that waits for the lock is still blocked here
+        assert not feeder.is_alive(), "on_raw() waited for the owner's lock"
     assert seen == [] and wake.is_set() and inbox.fast_path == 0
     assert [(n, m.seq) for n, m in inbox.drain()] == [("setpoint_attitude", 1)]
 
@@ -122,6 +125,7 @@ def test_two_feeders_and_an_owner_loop_exclusive_and_in_order():
     inbox, lock, wake = make(work, capacity=4 * n)  # no overflow: every sample must come out
 
     barrier = threading.Barrier(2)
+    errors: list[AssertionError] = []
 
     def feeder(fid: int) -> None:
         for i in range(n):
@@ -131,13 +135,14 @@ def test_two_feeders_and_an_owner_loop_exclusive_and_in_order():
             else:
                 inbox.on_raw("setpoint_attitude" if i % 2 else "mocap", sp(seq) if i % 2 else mc(seq))
             if i % 3 == 0:
-                time.sleep(0.0002)
+                time.sleep(0.0002)  # not a wait: lets the feeders and the owner interleave
             if i % 100 == 99:  # both pause until the owner emptied the queue: the fast path gets its turn
-                barrier.wait(5)
-                deadline = time.monotonic() + 2.0
-                while inbox._items and time.monotonic() < deadline:
-                    time.sleep(0.001)
-                barrier.wait(5)
+                barrier.wait(10)
+                try:
+                    wait_until(lambda: not inbox._items, 10, "the owner loop emptying the queue")
+                except AssertionError as exc:
+                    errors.append(exc)
+                barrier.wait(10)
 
     def owner() -> None:
         while not done.is_set() or inbox._items:
@@ -158,6 +163,7 @@ def test_two_feeders_and_an_owner_loop_exclusive_and_in_order():
     wake.set()
     ow.join(10)
     sys.setswitchinterval(old_interval)
+    assert not errors, errors[0]
     assert overlap[0] == 0 and inbox.overflowed == 0
     assert sorted(handled) == [(f, i) for f in (1, 2) for i in range(n)]
     for f in (1, 2):

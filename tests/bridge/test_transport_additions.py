@@ -6,7 +6,8 @@ import threading
 import time
 
 from bridge.msgs import ArmRequest, ServiceReply, ServiceResult
-from tests.bridge.conftest import free_port
+from tests.support.ports import free_port
+from tests.support.wait import wait_queryable, wait_until
 from uam.config.links import ZenohConfig
 from uam.transport import (
     DeferredServiceServer,
@@ -30,16 +31,18 @@ def test_selectable_event_never_loses_a_wakeup():
             items.append(i)
             ev.set()
             if i % 64 == 0:
-                time.sleep(0)
+                time.sleep(0)  # not a wait: yield the GIL so that the consumer interleaves
 
     th = threading.Thread(target=produce)
     th.start()
     deadline = time.monotonic() + 30
     while seen < n and time.monotonic() < deadline:
-        r, _, _ = select.select([ev.fileno()], [], [], 0.5)
+        # 2 s without a wakeup while items wait is a lost wakeup (the producer appends and sets
+        # back to back: only a lost set(), not a slow machine, leaves items unannounced that long)
+        r, _, _ = select.select([ev.fileno()], [], [], 2.0)
         if not r:
             if items:
-                stalls += 1  # data waiting but no wakeup: a lost wakeup
+                stalls += 1
             continue
         ev.clear()
         while items:
@@ -67,13 +70,13 @@ def test_deferred_service_replies_later_and_never_silent():
                 srv.serve_pending()
                 for req, p in list(held):
                     if req.arm:  # answer "arm" after a delay, keep "disarm" open until shutdown
-                        time.sleep(0.2)
+                        time.sleep(0.2)  # not a wait: the reply comes later, as after an FCU round trip
                         p.reply(ServiceReply(t_us=0, seq=0, result=ServiceResult.OK, reason="later"))
                         held.remove((req, p))
 
         th = threading.Thread(target=loop)
         th.start()
-        time.sleep(0.5)
+        wait_queryable(b, "test/deferred")
         try:
             r = call_service(b, "test/deferred", ArmRequest(t_us=0, seq=0, arm=True), 3)
             assert r.result is ServiceResult.OK and r.reason == "later"
@@ -82,8 +85,7 @@ def test_deferred_service_replies_later_and_never_silent():
             out = {}
             t = threading.Thread(target=lambda: out.update(r=call_service(b, "test/deferred", ArmRequest(t_us=0, seq=0, arm=False), 5)))
             t.start()
-            time.sleep(0.5)
-            assert srv.open_requests == 1
+            wait_until(lambda: srv.open_requests == 1, 10, "the disarm request held open")
         finally:
             stop.set()
             th.join()
