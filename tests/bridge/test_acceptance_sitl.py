@@ -1,19 +1,24 @@
 """Acceptance: `uam bridge` against `uam sitl` (the simulated PX4-like autopilot), real
-processes, real UDP and Zenoh. Each test starts its own stack on a random free
-instance number (ports +N, keys uam/uam1-N), so tests can run in parallel.
+processes, real UDP and Zenoh. Each test starts its own stack on a reserved instance number
+(tests/support/ports.free_instance: ports +N, keys uam/uam1-N), so tests can run in parallel.
 
 Observed from outside only: Zenoh (the test's session) and the autopilot's own
-ground-station link (a pymavlink listener on the sitl's GCS port, 14550+N).
+ground-station link (tests/support/mav.MavClient on the sitl's GCS port, 14550+N).
+A `uam sitl` that does not start or never heartbeats FAILS these tests (with its stderr):
+it is what they test.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import random
 import shutil
 import socket
-import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -21,6 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from bridge.msgs import (
     ArmRequest,
     AttitudeSetpoint,
+    BridgeStatus,
     ControllerKind,
     EmptyRequest,
     FcuAttitude,
@@ -32,98 +38,43 @@ from bridge.msgs import (
     OffboardRequest,
     ServiceResult,
     TakeoffRequest,
+    decode,
     encode,
 )
-from tests.bridge.conftest import BRIDGE, Collector, Proc, free_port, zenoh_session
+from tests.bridge.conftest import BRIDGE, START_TIMEOUT_S, Collector, Proc, zenoh_session
+from tests.support.mav import MavClient
+from tests.support.ports import free_instance, free_port
+from tests.support.wait import wait_matched, wait_until
 from uam import frames
 from uam.config import load_config
 from uam.transport import call_service
 
 pytestmark = pytest.mark.slow
 CFG = load_config(None)
-UAM = shutil.which("uam") or str(__import__("pathlib").Path(__import__("sys").executable).with_name("uam"))
+UAM = shutil.which("uam") or str(Path(sys.executable).with_name("uam"))
+AUTOPILOT_UP_S = 60.0  # a failure bound: the sitl's first HEARTBEAT on a loaded machine
+VISION_OK = mavlink2.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+PREARM_OK = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
 
 
-def _udp_free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-def pick_instance() -> int:
-    s = CFG.sitl
-    base = [s.gcs_link.local_port, s.gcs_link.remote_port, s.api_link.local_port, s.api_link.remote_port,
-            s.onboard_link.local_port, s.onboard_link.remote_port]
-    rng = random.Random()
-    for _ in range(200):
-        n = rng.randrange(50, 900)
-        if all(_udp_free(p + n) for p in base):
-            return n
-    raise RuntimeError("no free instance")
-
-
-class GcsTap:
-    """Listens on the sitl's ground-station link (what QGroundControl would see)."""
-
-    def __init__(self, instance: int):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", CFG.sitl.gcs_link.remote_port + instance))
-        self.sock.settimeout(0.05)
-        self.ap = ("127.0.0.1", CFG.sitl.gcs_link.local_port + instance)
-        self.mav = mavlink2.MAVLink(None, srcSystem=250, srcComponent=190)
-        self.rx = mavlink2.MAVLink(None)
-        self.rx.robust_parsing = True
-
-    def send(self, msg):
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self.sock.sendto(buf, self.ap)
-
-    def wait(self, pred, timeout):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            try:
-                data = self.sock.recv(65535)
-            except socket.timeout:
-                continue
-            for m in self.rx.parse_buffer(data) or []:
-                if pred(m):
-                    return m
-        return None
-
-    def drain(self):
-        self.sock.setblocking(False)
-        try:
-            while True:
-                self.sock.recv(65535)
-        except BlockingIOError:
-            pass
-        finally:
-            self.sock.settimeout(0.05)
-
-    def close(self):
-        self.sock.close()
+def _autopilot_heartbeat(m) -> bool:
+    return m.get_srcComponent() == 1
 
 
 class SitlStack:
     def __init__(self, *bridge_sets: str, bridge_extra: tuple[str, ...] = ()):
-        self.n = pick_instance()
+        self.n = free_instance()  # its six MAVLink ports are reserved for this test
         self.keys = Keys(f"uam1-{self.n}")
         self.z_sitl = free_port()
         self.z_bridge = free_port()
         self.procs: list[Proc] = []
-        self.tap = GcsTap(self.n)
+        self.tap = MavClient(CFG.sitl.gcs_link.remote_port + self.n, 250, 190)  # what QGroundControl would see
         self.sitl = self.start_sitl()
         self.bridge = Proc([*BRIDGE, "--instance", str(self.n), "--set", f"zenoh.listen=[tcp/127.0.0.1:{self.z_bridge}]",
                             "--set", f"zenoh.connect=[tcp/127.0.0.1:{self.z_sitl}]",
                             *sum((["--set", s] for s in bridge_sets), []), *bridge_extra], "bridge")
         self.procs.append(self.bridge)
-        self.ready = self.bridge.wait_for(lambda o: o.get("bridge") == "ready", 20, "ready line")
+        self.ready = self.bridge.wait_for(lambda o: o.get("bridge") == "ready", START_TIMEOUT_S, "ready line")
         self._cm = zenoh_session(self.z_bridge)
         self.session = self._cm.__enter__()
 
@@ -132,8 +83,21 @@ class SitlStack:
         self.procs.append(p)
         return p
 
-    def autopilot_up(self, timeout=25.0) -> bool:
-        return self.tap.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, timeout) is not None
+    def wait_autopilot(self, since: int = 0, timeout: float = AUTOPILOT_UP_S):
+        """The autopilot's first HEARTBEAT on its GCS link (after the tap's mark ``since``); a
+        sitl that exits or stays silent fails the test with its stderr."""
+
+        def heard():
+            if self.sitl.p.poll() is not None:
+                raise AssertionError(f"`uam sitl` exited rc={self.sitl.p.returncode}:\n{self.sitl.tail(40)}")
+            return self.tap.recv("HEARTBEAT", 0.2, cond=_autopilot_heartbeat, since=since)
+
+        return wait_until(heard, timeout, "the autopilot's HEARTBEAT on its GCS link",
+                          detail=lambda: f"sitl stderr:\n{self.sitl.tail(40)}")
+
+    def wait_health(self, bits: int, what: str, timeout: float = 30.0):
+        return self.tap.expect("SYS_STATUS", timeout, cond=lambda m: m.onboard_control_sensors_health & bits == bits,
+                               since=0, what=what)
 
     def close(self):
         try:
@@ -145,244 +109,242 @@ class SitlStack:
         self.tap.close()
 
 
-_PROBE: dict[str, str] = {}  # once the autopilot was found silent, later tests of this worker skip at once
-
-
 @pytest.fixture
 def sitl_stack():
-    if subprocess.run([UAM, "sitl", "--help"], capture_output=True, timeout=60).returncode != 0:
-        pytest.skip("`uam sitl` is not available")
-    if _PROBE.get("down"):
-        pytest.skip(_PROBE["down"])
     stacks = []
 
     def make(*sets, **kw):
-        # Two attempts on different instance numbers: other stacks (other engineers' tests)
-        # may grab an instance's ports between our check and the sitl's bind.
-        for attempt in range(2):
-            st = SitlStack(*sets, **kw)
-            stacks.append(st)
-            if st.autopilot_up(30.0):
-                return st
-            tail = "".join(st.sitl.stderr[-5:]).strip()
-            st.close()
-            stacks.remove(st)
-        _PROBE["down"] = f"`uam sitl` runs but its autopilot sent no HEARTBEAT on the GCS link in 30 s (twice): {tail[-300:]}"
-        pytest.skip(_PROBE["down"])
+        st = SitlStack(*sets, **kw)
+        stacks.append(st)
+        st.wait_autopilot()
+        return st
 
     yield make
     for st in stacks:
         st.close()
 
 
-def wait_state(st, pred, timeout):
+def wait_state(st, pred, timeout=15.0, what="a matching FcuState"):
     col = Collector(st.session, st.keys.fcu_state, FcuState)
     try:
-        return col.wait(pred, timeout)
+        return col.wait(pred, timeout, what)
     finally:
         col.undeclare()
 
 
-def latest(col, timeout=3.0):
+def latest(col, timeout=10.0):
     col.wait(timeout=timeout)
-    return col.items[-1]
+    return col.snapshot()[-1]
 
 
 def test_telemetry_frames_and_vision_makes_position_valid(sitl_stack):
     st = sitl_stack()
     s = st.session
-    state = wait_state(st, lambda m: m.connected, 10)
+    state = wait_state(st, lambda m: m.connected)
     assert state.mode and not state.mode.startswith("UNKNOWN")
     mocap = Collector(s, st.keys.mocap, MocapSample)
     att = Collector(s, st.keys.fcu_attitude, FcuAttitude)
     pos = Collector(s, st.keys.fcu_local_position, FcuLocalPosition)
-    # mocap (sitl -> Zenoh, ENU) goes to the FCU as vision; the FCU's estimate comes back through
-    # MAVLink (NED) and the bridge (-> ENU): the two must agree
-    pos.wait(timeout=15)
-    time.sleep(1.0)
-    m = latest(mocap)
-    p = latest(pos)
-    a = latest(att)
-    assert p.pos_enu_m == pytest.approx(m.pos_enu_m, abs=0.05), (p.pos_enu_m, m.pos_enu_m)
-    dq = frames.quat_multiply(frames.quat_conjugate(a.q_enu_flu_wxyz), m.q_enu_flu_wxyz)
-    angle = 2 * math.acos(min(1.0, abs(dq[0])))
-    assert angle < 0.05, (a.q_enu_flu_wxyz, m.q_enu_flu_wxyz)
     # the bridge's vision estimate reached the autopilot as VISION_POSITION_ESTIMATE (health bit 0x80)
-    vision = mavlink2.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-    sys_status = st.tap.wait(lambda x: x.get_type() == "SYS_STATUS" and x.onboard_control_sensors_health & vision, 5)
-    assert sys_status is not None, "the autopilot never reported its vision position healthy"
-    assert wait_state(st, lambda x: x.landed_state == LandedState.ON_GROUND, 5)
+    st.wait_health(VISION_OK, "the autopilot reporting its vision position healthy")
+    # mocap (sitl -> Zenoh, ENU) goes to the FCU as vision; the FCU's estimate comes back through
+    # MAVLink (NED) and the bridge (-> ENU): the two must agree (the vehicle stands still)
+    pos.wait(timeout=30)
+
+    def agree():
+        m, p, a = latest(mocap), latest(pos), latest(att)
+        dq = frames.quat_multiply(frames.quat_conjugate(a.q_enu_flu_wxyz), m.q_enu_flu_wxyz)
+        angle = 2 * math.acos(min(1.0, abs(dq[0])))
+        dist = math.dist(p.pos_enu_m, m.pos_enu_m)
+        return (dist, angle) if dist < 0.05 and angle < 0.05 else None
+
+    wait_until(agree, 15, "the FCU's position and attitude within 5 cm / 0.05 rad of mocap",
+               detail=lambda: (latest(pos).pos_enu_m, latest(mocap).pos_enu_m))
+    assert wait_state(st, lambda x: x.landed_state == LandedState.ON_GROUND)
+
+
+class MocapStampedSetpoints:
+    """Hover setpoints at 50 Hz from a thread, each stamped with the newest mocap sample (as the
+    controller does), for as long as the block runs: PX4 wants the stream before and during OFFBOARD."""
+
+    def __init__(self, session, keys: Keys, q, thrust_n: float) -> None:
+        self.pub = session.declare_publisher(keys.setpoint_attitude)
+        self.mocap = Collector(session, keys.mocap, MocapSample)
+        self.q, self.thrust_n = q, thrust_n
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        seq = 0
+        while not self._stop.is_set():
+            seq += 1
+            t_us = self.mocap.snapshot()[-1].t_us
+            self.pub.put(encode(AttitudeSetpoint(t_us=t_us, seq=seq, q_enu_flu_wxyz=self.q, thrust_n=self.thrust_n,
+                                                 controller=ControllerKind.EXTERNAL)))
+            time.sleep(0.02)  # not a wait: pacing the stream at 50 Hz
+
+    def __enter__(self):
+        wait_matched(self.pub, what="the bridge's setpoint subscriber")
+        self.mocap.wait(timeout=10)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(5)
+        self.mocap.undeclare()
+        self.pub.undeclare()
 
 
 def test_services_arm_takeoff_offboard_land_and_setpoint_at_autopilot(sitl_stack):
     st = sitl_stack()
     s = st.session
     k = st.keys
-    wait_state(st, lambda m: m.connected, 10)
-    Collector(s, k.fcu_local_position, FcuLocalPosition).wait(timeout=15)
-    time.sleep(1.0)
-    r = call_service(s, k.fcu_cmd_offboard, OffboardRequest(t_us=0, seq=0, engage=True), 5)
+    wait_state(st, lambda m: m.connected)
+    st.wait_health(PREARM_OK, "the autopilot's pre-arm checks passing")
+    r = call_service(s, k.fcu_cmd_offboard, OffboardRequest(t_us=0, seq=0, engage=True), 10)
     assert r.result is ServiceResult.DENIED and "not streaming" in r.reason
-    r = call_service(s, k.fcu_cmd_arm, ArmRequest(t_us=0, seq=0, arm=True), 8)
+    r = call_service(s, k.fcu_cmd_arm, ArmRequest(t_us=0, seq=0, arm=True), 10)
     assert r.result is ServiceResult.OK, r.reason
-    wait_state(st, lambda m: m.armed, 5)
+    wait_state(st, lambda m: m.armed)
     r = call_service(s, k.fcu_cmd_takeoff, TakeoffRequest(t_us=0, seq=0, altitude_m=2.0), 10)
     assert r.result is ServiceResult.OK, r.reason
-    pos = Collector(s, k.fcu_local_position, FcuLocalPosition)
-    pos.wait(lambda p: p.pos_enu_m[2] > 1.5, 20)
+    Collector(s, k.fcu_local_position, FcuLocalPosition).wait(lambda p: p.pos_enu_m[2] > 1.5, 30)
     # stream hover setpoints (yaw as now) at 50 Hz, then engage OFFBOARD
     att = latest(Collector(s, k.fcu_attitude, FcuAttitude))
     yaw = frames.quat_to_euler_zyx(att.q_enu_flu_wxyz)[2]
     q_sp = frames.euler_zyx_to_quat(0.0, 0.0, yaw)
     thrust_n = CFG.vehicle.mass_kg * CFG.vehicle.gravity_mps2
-    pub = s.declare_publisher(k.setpoint_attitude)
-    mocap = Collector(s, k.mocap, MocapSample)
-    mocap.wait(timeout=3)
     st.tap.send(mavlink2.MAVLink_command_long_message(1, 1, 511, 0, 83, 20000, 0, 0, 0, 0, 0))  # ATTITUDE_TARGET 50 Hz
-
-    seq = [0]
-
-    def stream(duration):
-        end = time.monotonic() + duration
-        while time.monotonic() < end:
-            seq[0] += 1
-            t_us = mocap.items[-1].t_us  # stamped with the mocap sample it answers, as the controller does
-            pub.put(encode(AttitudeSetpoint(t_us=t_us, seq=seq[0], q_enu_flu_wxyz=q_sp, thrust_n=thrust_n,
-                                            controller=ControllerKind.EXTERNAL)))
-            time.sleep(0.02)
-
-    stream(1.0)
-    r = call_service(s, k.fcu_cmd_offboard, OffboardRequest(t_us=0, seq=0, engage=True), 5)
-    assert r.result is ServiceResult.OK and r.mav_result == 0, r.reason
-    stream(0.5)
-    wait_state(st, lambda m: m.mode == "OFFBOARD", 3)
-    # the autopilot's attitude target is our setpoint, converted to NED/FRD and normalized
+    with MocapStampedSetpoints(s, k, q_sp, thrust_n):
+        # the bridge's offboard rule: more than offboard_min_rate_hz over its last second
+        wait_until(lambda: bridge_counter(st, "setpoint_forwarded") >= 60, 30, "a second of setpoints forwarded")
+        r = call_service(s, k.fcu_cmd_offboard, OffboardRequest(t_us=0, seq=0, engage=True), 10)
+        assert r.result is ServiceResult.OK and r.mav_result == 0, r.reason
+        wait_state(st, lambda m: m.mode == "OFFBOARD")
+        # the autopilot's attitude target is our setpoint, converted to NED/FRD and normalized
+        since = st.tap.mark()  # only targets computed after the switch
+        tgt = st.tap.expect("ATTITUDE_TARGET", 10, since=since, what="ATTITUDE_TARGET from the autopilot")
     expect_q = frames.q_enu_flu_to_q_ned_frd(q_sp)
     expect_thrust = CFG.vehicle.thrust_n_to_normalized(thrust_n)
-    tgt = None
-    st.tap.drain()  # only targets computed after the switch
-    end = time.monotonic() + 3
-    while time.monotonic() < end and tgt is None:
-        stream(0.1)
-        tgt = st.tap.wait(lambda m: m.get_type() == "ATTITUDE_TARGET", 0.1)
-    assert tgt is not None, "no ATTITUDE_TARGET from the autopilot"
     assert tgt.thrust == pytest.approx(expect_thrust, abs=1e-3)
     dot = abs(sum(a * b for a, b in zip(tgt.q, expect_q)))
     assert dot == pytest.approx(1.0, abs=1e-4), (list(tgt.q), expect_q)
     # land
-    r = call_service(s, k.fcu_cmd_land, EmptyRequest(t_us=0, seq=0), 8)
+    r = call_service(s, k.fcu_cmd_land, EmptyRequest(t_us=0, seq=0), 10)
     assert r.result is ServiceResult.OK, r.reason
-    wait_state(st, lambda m: m.landed_state == LandedState.ON_GROUND or not m.armed, 30)
+    wait_state(st, lambda m: m.landed_state == LandedState.ON_GROUND or not m.armed, 60)
+
+
+def bridge_counter(st, name: str) -> int:
+    col = Collector(st.session, st.keys.bridge_status, BridgeStatus)
+    try:
+        return col.wait(timeout=10).counters().get(name, 0)
+    finally:
+        col.undeclare()
 
 
 def test_gcs_routing_through_bridge(sitl_stack):
-    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs.bind(("127.0.0.1", 0))
-    gcs.settimeout(0.05)
-    api = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    api.bind(("127.0.0.1", 0))
-    api.settimeout(0.05)
     # remote learnt from the first datagram (a fixed remote port would be offset by --instance too)
     st = sitl_stack("bridge.gcs_urls=['udp://127.0.0.1:0@']", "bridge.api_urls=['udp://127.0.0.1:0@']")
-    wait_state(st, lambda m: m.connected, 10)
+    wait_state(st, lambda m: m.connected)
     bport = st.ready["endpoints"]["gcs0"]["local"][1]
     aport = st.ready["endpoints"]["api0"]["local"][1]
-    gmav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
-    amav = mavlink2.MAVLink(None, srcSystem=245, srcComponent=190)
-    rx_g, rx_a = mavlink2.MAVLink(None), mavlink2.MAVLink(None)
-
-    def recv(sock, parser, dur):
-        out = []
-        end = time.monotonic() + dur
-        while time.monotonic() < end:
-            try:
-                out += parser.parse_buffer(sock.recv(65535)) or []
-            except socket.timeout:
-                pass
-        return out
-
-    gcs.sendto(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gmav), ("127.0.0.1", bport))
-    api.sendto(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(amav), ("127.0.0.1", aport))
-    msgs = recv(gcs, rx_g, 2.5)
-    assert any(m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.autopilot == 12 for m in msgs)
-    recv(api, rx_a, 0.3)
-    gcs.sendto(mavlink2.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0).pack(gmav),
-               ("127.0.0.1", bport))
-    g = recv(gcs, rx_g, 1.5)
-    a = recv(api, rx_a, 0.5)
-    acks = [m for m in g if m.get_type() == "COMMAND_ACK" and m.command == 512]
-    assert acks and acks[0].target_system in (255, 0)
-    assert not [m for m in a if m.get_type() == "COMMAND_ACK" and m.command == 512]
-    assert any(m.get_type() == "AUTOPILOT_VERSION" for m in g)
+    with (MavClient(bport, 255, 190, mode="udpout", local_port=free_port()) as gcs,
+          MavClient(aport, 245, 190, mode="udpout", local_port=free_port()) as api):
+        gcs.heartbeat()
+        api.heartbeat()
+        hb = gcs.expect("HEARTBEAT", 10, cond=_autopilot_heartbeat, since=0, what="the autopilot's HEARTBEAT via the bridge")
+        assert hb.autopilot == mavlink2.MAV_AUTOPILOT_PX4
+        api.expect("HEARTBEAT", 10, cond=_autopilot_heartbeat, since=0, what="the autopilot's HEARTBEAT on the API link")
+        g0, a0 = gcs.mark(), api.mark()
+        gcs.send(mavlink2.MAVLink_command_long_message(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+        ack = gcs.expect("COMMAND_ACK", 10, cond=lambda m: m.command == 512, since=g0, what="the ACK at the GCS")
+        assert ack.target_system in (255, 0)
+        gcs.expect("AUTOPILOT_VERSION", 10, since=g0, what="AUTOPILOT_VERSION at the GCS")
+        # The autopilot sends the requested message after its ACK, on the same link, unaddressed:
+        # once it reached the API, the ACK (addressed to the GCS) would have reached the API before it.
+        api.expect("AUTOPILOT_VERSION", 10, since=a0, what="AUTOPILOT_VERSION at the API")
+        assert not api.messages_since(a0, "COMMAND_ACK", cond=lambda m: m.command == 512)
 
 
 def test_reconnect_when_sitl_restarts(sitl_stack):
     st = sitl_stack("bridge.heartbeat_timeout_s=1.5")
-    wait_state(st, lambda m: m.connected, 10)
+    wait_state(st, lambda m: m.connected)
     states = Collector(st.session, st.keys.fcu_state, FcuState)
     st.sitl.stop()
-    states.wait(lambda m: not m.connected, 5)
+    states.wait(lambda m: not m.connected, 15, "FcuState(connected=False) after the sitl stopped")
+    # FcuState and FcuAttitude in the order the bridge published them (one subscriber, one key expression)
+    seen: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def record(sample):
+        with lock:
+            seen.append((str(sample.key_expr).rsplit("/", 1)[-1], sample.payload.to_bytes()))
+
+    sub = st.session.declare_subscriber(f"uam/{st.keys.vehicle}/fcu/*", record)
+    since = st.tap.mark()
     st.sitl = st.start_sitl()
-    assert st.autopilot_up(30)  # the new autopilot's first HEARTBEAT on its GCS link
-    t_up = time.monotonic()
-    states.clear()
-    states.wait(lambda m: m.connected, 2.0)
-    assert time.monotonic() - t_up < 2.0
-    Collector(st.session, st.keys.fcu_attitude, FcuAttitude).wait(timeout=3)  # streams resynced
-
-
-def test_mavproxy_arms_sitl_through_bridge(sitl_stack):
-    import os
-
-    mavproxy = shutil.which("mavproxy.py") or os.path.join(os.path.dirname(__import__("sys").executable), "mavproxy.py")
-    if not os.path.exists(mavproxy):
-        pytest.skip("mavproxy.py not installed")
-    st = sitl_stack("bridge.gcs_urls=['udp://127.0.0.1:0@']")  # remote learnt from MAVProxy's first datagram
-    wait_state(st, lambda m: m.connected, 10)
-    Collector(st.session, st.keys.fcu_local_position, FcuLocalPosition).wait(timeout=15)
-    time.sleep(1.0)  # armable once the vision position is valid
-    gport = st.ready["endpoints"]["gcs0"]["local"][1]
-    p = subprocess.Popen([mavproxy, f"--master=udpout:127.0.0.1:{gport}", "--daemon", "--nowait", "--non-interactive",
-                          "--cmd=set heartbeat 1; arm throttle", f"--state-basedir=/tmp/mavproxy-{st.n}",
-                          "--streamrate=-1"],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    st.wait_autopilot(since)  # the new autopilot's first HEARTBEAT on its GCS link
     try:
-        wait_state(st, lambda m: m.armed, 25)
-        time.sleep(1.0)
+        # The bridge is connected again before it has published any attitude stamped more than
+        # 2 s of the new autopilot's time after its start (sim time, not the test's wall clock).
+        def first_connected():
+            with lock:
+                items = list(seen)
+            return next((i for i, (k, b) in enumerate(items) if k == "state" and decode(FcuState, b).connected), None)
+
+        i = wait_until(lambda: (n := first_connected()) is not None and (n,), 30, "FcuState(connected=True) again")[0]
+        with lock:
+            before = [decode(FcuAttitude, b).t_us for k, b in seen[:i] if k == "attitude"]
+        assert all(t <= 2_000_000 for t in before), f"attitudes up to t_us={max(before)} before the reconnect"
+        Collector(st.session, st.keys.fcu_attitude, FcuAttitude).wait(lambda a: a.t_us < 30_000_000, 10)  # streams resynced
     finally:
-        os.killpg(p.pid, 15)
-        try:
-            out, _ = p.communicate(timeout=5)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, 9)
-            out, _ = p.communicate()
-    assert "ACCEPTED" in out or "ARMED" in out, out[-2000:]
+        sub.undeclare()
+
+
+def test_mavproxy_arms_sitl_through_bridge(sitl_stack, tmp_path):
+    mavproxy = shutil.which("mavproxy.py") or os.path.join(os.path.dirname(sys.executable), "mavproxy.py")
+    # MAVProxy is declared in the test extra (pyproject.toml): missing is a broken install, not a skip
+    assert os.path.exists(mavproxy), f"mavproxy.py not found ({mavproxy}): run `pip install -e .[test]`"
+    st = sitl_stack("bridge.gcs_urls=['udp://127.0.0.1:0@']")  # remote learnt from MAVProxy's first datagram
+    wait_state(st, lambda m: m.connected)
+    st.wait_health(PREARM_OK, "the autopilot's pre-arm checks passing")  # armable once the vision position is valid
+    gport = st.ready["endpoints"]["gcs0"]["local"][1]
+    mp = Proc([sys.executable, mavproxy, f"--master=udpout:127.0.0.1:{gport}", "--daemon", "--nowait", "--non-interactive",
+               "--cmd=set heartbeat 1; arm throttle", f"--state-basedir={tmp_path}", "--streamrate=-1"], "mavproxy")
+    try:
+        wait_state(st, lambda m: m.armed, 60, "armed by MAVProxy's command")
+        mp.wait_for_text(r"COMPONENT_ARM_DISARM: ACCEPTED", 30)
+        mp.wait_for_text(r"(?<![A-Z])ARMED\b", 30)  # not "DISARMED"
+    finally:
+        mp.stop()
 
 
 def test_bad_input_on_every_endpoint_with_sitl(sitl_stack):
-    import os
-
-    from bridge.msgs import BridgeStatus
-
     st = sitl_stack("bridge.gcs_urls=['udp://127.0.0.1:0@']")
     s = st.session
-    wait_state(st, lambda m: m.connected, 10)
+    wait_state(st, lambda m: m.connected)
     rng = random.Random(7)
     junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for name in ("fcu", "gcs0"):
         port = st.ready["endpoints"][name]["local"][1]
         for _ in range(300):
             junk.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 280))), ("127.0.0.1", port))
+    junk.close()
     for key in (st.keys.setpoint_attitude, st.keys.mocap, st.keys.clock):
         pub = s.declare_publisher(key)
+        wait_matched(pub)
         for _ in range(50):
             pub.put(b"UM" + os.urandom(rng.randrange(0, 60)))
     for key in (st.keys.fcu_cmd_arm, st.keys.fcu_cmd_takeoff, st.keys.fcu_cmd_param, st.keys.fcu_cmd_offboard):
-        replies = list(s.get(key, payload=os.urandom(12), timeout=8))
+        replies = list(s.get(key, payload=os.urandom(12), timeout=10))
         assert replies and replies[0].ok is not None
-    time.sleep(1.5)
+    col = Collector(s, st.keys.bridge_status, BridgeStatus)
+    col.wait(lambda m: m.counters().get("mav_junk_bytes", 0) > 1000 and m.counters()["zenoh_decode_errors"] > 50, 15,
+             "the junk counted")
     assert st.bridge.p.poll() is None
-    c = Collector(s, st.keys.bridge_status, BridgeStatus).wait(timeout=3).counters()
-    assert c["mav_junk_bytes"] > 1000 and c["zenoh_decode_errors"] > 50
-    state = wait_state(st, lambda m: m.connected, 3)  # the FCU link survived
+    since = st.tap.mark()
+    st.tap.expect("HEARTBEAT", 10, cond=_autopilot_heartbeat, since=since)  # the autopilot still runs
+    state = wait_state(st, lambda m: m.connected)  # the FCU link survived
     assert state.connected
