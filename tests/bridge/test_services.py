@@ -19,15 +19,20 @@ from bridge.msgs import (
     SetModeRequest,
     TakeoffRequest,
 )
-from bridge.operations import GetParam, SendCommand
 from tests.bridge.conftest import K, Collector, SetpointStream, rx, wait_connected
 from tests.support.wait import wait_until
 from uam.transport import call_service
 
 ARM, TAKEOFF, SET_MODE = 400, 22, 176
 OFFBOARD_MODE = 6 << 16  # PX4 custom_mode: main mode 6
-CMD = SendCommand(0)  # the bridge's command retry policy: sends, interval, timeout
-PARAM = GetParam("")  # and its parameter policy
+
+
+class CMD:  # MAVSDK's command policy, which the bridge follows (/work/shared/notes/mavlink-clients.md)
+    sends, interval_s, timeout_s = 4, 0.5, 2.0
+
+
+class PARAM:  # and its parameter policy
+    sends, interval_s, timeout_s = 6, 0.5, 3.0
 
 
 def arm_sends(fcu) -> list[int]:
