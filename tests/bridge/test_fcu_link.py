@@ -39,8 +39,9 @@ def test_reconnect_after_fcu_restart(stack):
     bridge_port = s["ready"]["endpoints"]["fcu"]["local"][1]
     # The new FCU heartbeats once at start, then every 5 s: the bridge must connect (and
     # resync) on that first heartbeat, i.e. the new FCU receives the stream requests before
-    # it sends its second one (both in its own output, in the order it did them).
-    fcu2, _ = start_fake_fcu("--port", str(port), "--remote-port", str(bridge_port), "--boot-offset-ms", "0",
+    # it sends its second one (both in its own output, in the order it did them). Its boot
+    # time is ahead of the old one's, so that no reboot is detected (a reboot resyncs too).
+    fcu2, _ = start_fake_fcu("--port", str(port), "--remote-port", str(bridge_port), "--boot-offset-ms", "100000000",
                              "--heartbeat-hz", "0.2")
     s["procs"].append(fcu2)
     states.clear()
@@ -95,7 +96,10 @@ def test_tcp_client_fcu_reconnects():
         srv.bind(("127.0.0.1", port))
         srv.listen(1)
         srv.settimeout(10)
-        conn, _ = srv.accept()
+        try:
+            conn, _ = srv.accept()
+        except TimeoutError:
+            raise AssertionError("the bridge did not connect within 10 s of the FCU coming up (no retry?)") from None
         conn.settimeout(0.2)
         parser = mavlink2.MAVLink(None)
         msgs: list = []
