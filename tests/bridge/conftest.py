@@ -5,9 +5,10 @@
 Ports come from tests/support/ports.py, every wait from tests/support/wait.py. A negative
 ("X never reached the FCU") is checked after a *marker* that travels the same ordered path
 behind X has arrived. The orders the markers rely on:
-- one Zenoh session to another over one link, at one priority and reliability, delivers in
-  the order of the puts, across keys too (the bridge's inbox keeps that arrival order; its
-  lockstep relies on it, docs/lockstep.md); the same for what the bridge publishes;
+- one Zenoh session to another over one link delivers in the order of the puts, across keys
+  too, on Zenoh's network thread (docs/lockstep.md "Ordering", measured); the bridge's inbox
+  reads it there, and so does every Collector here (``indirect=False``: zenoh-python's
+  default handler gives each subscriber its own thread and loses the order between keys);
 - one UDP socket to another on loopback is FIFO (and, at these rates, lossless);
 - a child process's stdout lines come in the order it handled its input.
 """
@@ -26,6 +27,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from bridge.msgs import (
     AttitudeSetpoint,
@@ -207,7 +209,9 @@ class Collector:
         self._cls = cls
         self._decode = decode
         self._lock = threading.Lock()
-        self.sub = session.declare_subscriber(key, self._cb)
+        # On Zenoh's network thread, in arrival order across keys (see the module docstring);
+        # safe because _cb never blocks (decode and append).
+        self.sub = session.declare_subscriber(key, zenoh.handlers.Callback(self._cb, indirect=False))
 
     def _cb(self, sample) -> None:
         data = sample.payload.to_bytes()

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.msgs import (
@@ -282,7 +283,7 @@ def test_reconnect_when_sitl_restarts(sitl_stack):
         with lock:
             seen.append((str(sample.key_expr).rsplit("/", 1)[-1], sample.payload.to_bytes()))
 
-    sub = st.session.declare_subscriber(f"uam/{st.keys.vehicle}/fcu/*", record)
+    sub = st.session.declare_subscriber(f"uam/{st.keys.vehicle}/fcu/*", zenoh.handlers.Callback(record, indirect=False))
     since = st.tap.mark()
     st.sitl = st.start_sitl()
     st.wait_autopilot(since)  # the new autopilot's first HEARTBEAT on its GCS link
