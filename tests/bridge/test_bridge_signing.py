@@ -38,10 +38,11 @@ def test_signing(stack):
         got = fcu.wait_for(lambda o: rx("COMMAND_LONG")(o) and o["src"] == [255, 190], 10, "the GCS command at the FCU")
         assert got["signed"]
         gcs.expect("COMMAND_ACK", since=g0, cond=lambda m: m.command == 400, what="the FCU's ACK at the GCS")
-        # unsigned frames claiming to be the FCU are rejected and counted
+        # unsigned frames claiming to be the FCU, from another address: dropped by the peer rule
+        # (the URL names the FCU's address) before verification, and counted (tests/bridge/test_fcu_peer.py)
         port = s["ready"]["endpoints"]["fcu"]["local"][1]
         with MavClient(port, 1, 1, mode="udpout") as forger:
             for _ in range(5):
                 forger.send(mavlink2.MAVLink_command_ack_message(400, 0, 0, 0, 1, 191))
-            c = bridge_status(sess, lambda c: c["signing_rejected_unsigned"] >= 5, what="5 unsigned frames refused")
+            c = bridge_status(sess, lambda c: c["fcu_rx_not_peer"] >= 5, what="5 frames from a stranger dropped")
         assert c["signing_accepted"] > 10
