@@ -89,6 +89,7 @@ class MavClient:
             self.peer = (HOST, port)
             self._learn_peer = False
         self.sock.setblocking(False)
+        self._io = threading.Lock()  # the MAVLink object parses (reader) and packs (senders)
         self.mav = M.MAVLink(_Writer(self), srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True  # junk becomes BAD_DATA, never an exception in the reader
         if signing_key is not None:
@@ -101,7 +102,6 @@ class MavClient:
         self._cv = threading.Condition()
         self._seq = 0
         self._stop = threading.Event()
-        self._io = threading.Lock()  # the MAVLink object parses (reader) and packs (senders)
         self._thread = threading.Thread(target=self._reader, daemon=True)
         self._thread.start()
 
