@@ -384,7 +384,13 @@ class Vehicle:
         return self._seq
 
     def close(self) -> None:
-        """Undeclare everything (a live callback subscriber hangs interpreter exit)."""
+        """Leave the lockstep, then undeclare everything (a live callback subscriber hangs
+        interpreter exit). Leaving first: the results and plots are written after this on the
+        wall clock, and a sitl still waiting for our acks would take that for a stuck chain
+        (its 5 s guard) and end the run under the plotting mission."""
+        if self.lockstep and self._started:
+            t_us = self._unacked_t_us if self._unacked_t_us is not None else self.t_us
+            self._ack_pub.put(LockstepAck(t_us=t_us, seq=self._next_seq(), node="mission", leaving=True))
         self._inbox.undeclare()
         for pub in (self._ref_pub, self._joints_pub, self._gripper_pub, self._ack_pub):
             pub.undeclare()

@@ -368,10 +368,14 @@ class LockstepAck(Message, frozen=True, array_like=True):
     (UDP and Zenoh are not ordered with respect to each other). A sequence
     number, not a count: frames lost before the sitl's socket existed (the
     bridge may start first) must not make every later tick wait.
+
+    ``leaving``: the node is done (a mission writing its results and plots) and
+    leaves the lockstep; the sitl stops waiting for it instead of tripping its
+    stuck-chain guard while the node still works on the wall clock.
     """
 
     TYPE_ID: ClassVar[int] = 41
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 3
 
     t_us: TimeUs
     seq: Seq
@@ -379,6 +383,7 @@ class LockstepAck(Message, frozen=True, array_like=True):
     mavlink_sysid: Annotated[int, msgspec.Meta(ge=0, le=255)] = 0
     mavlink_compid: Annotated[int, msgspec.Meta(ge=0, le=255)] = 0
     mavlink_last_seq: Annotated[int, msgspec.Meta(ge=-1, le=255)] = -1
+    leaving: bool = False
 
 
 # ---------------------------------------------------------------- bridge

@@ -183,6 +183,14 @@ def run(args: argparse.Namespace) -> int:
                 if bad_acks[0] == 1:
                     log.warning("lockstep: ignored ack %r for t_us=%d (newest tick %d)", ack.node, ack.t_us, newest)
                 return
+            if ack.leaving:
+                # A node that is done (the mission, writing results and plots) leaves: the clock
+                # no longer waits for it, so its wall-clock work cannot trip the stuck-chain guard.
+                wait_nodes.remove(ack.node)
+                acks.pop(ack.node, None)
+                log.info("lockstep: %s left at t_us=%d; waiting for %s", ack.node, ack.t_us,
+                         ", ".join(wait_nodes) or "nobody")
+                return
             acks[ack.node] = max(acks.get(ack.node, -1), ack.t_us)
             if ack.mavlink_last_seq >= 0 and ack.t_us > 0:
                 owed_frames.setdefault(ack.t_us, {})[ack.node] = (ack.mavlink_sysid, ack.mavlink_compid,
