@@ -539,8 +539,11 @@ class BridgeNode:
                 if self._admit(ep, frame, addr):
                     self._on_frame(ep, link, frame, now)
             except Exception:  # a bug in handling one frame must not stop the link
-                log.exception("%s: frame msgid %d", link, frame.msgid)
                 self.c["frame_exceptions"] += 1
+                self.c[f"frame_exceptions_msgid_{frame.msgid}"] += 1
+                if self.c[f"frame_exceptions_msgid_{frame.msgid}"] == 1:  # traceback once per msgid, then counted
+                    log.exception("%s: handling msgid %d raised (a bug; later ones of this msgid only counted in "
+                                  "frame_exceptions)", link, frame.msgid)
         return bool(frames)
 
     def _admit(self, ep: Endpoint, f: Frame, addr: object) -> bool:
