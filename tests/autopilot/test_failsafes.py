@@ -135,6 +135,21 @@ def _switch_time(c: MavClient, since: int, mode: str, timeout: float) -> tuple[i
     return wait_until(found, timeout, f"a switch to {mode}", detail=lambda: c.mode)
 
 
+SWITCH_SLACK_MS = 30  # sim time: the commander's 10 ms step + the 100 Hz ATTITUDE stamp bracket + one more step
+
+
+def handled_by_ms(c: MavClient) -> int:
+    """An upper bound, in the autopilot's sim time, on when it handled everything this client sent so far.
+
+    A REQUEST_MESSAGE(SYSTEM_TIME) goes out behind it on the same socket: the autopilot reads its
+    datagrams in order and stamps the reply when it handles the request, so the reply's
+    time_boot_ms is at or after the handling of what was sent before. Sim time, not wall time: a
+    loaded machine delays the reply, never the bound (the "last stamp + 100 ms" of before did)."""
+    since = c.mark()
+    c.send(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, 2, 0, 0, 0, 0, 0, 0))
+    return wait_until(lambda: c.recv("SYSTEM_TIME", 0.5, since=since), 10.0, "SYSTEM_TIME requested").time_boot_ms
+
+
 class SetpointStream:
     """SET_POSITION_TARGET_LOCAL_NED at 20 Hz (MAVSDK's rate), position mask 0x9F8, until stop()."""
 
@@ -152,12 +167,13 @@ class SetpointStream:
                 0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0x9F8, *self.pos, 0, 0, 0, 0, 0, 0, self.yaw, 0))
             self._stop.wait(0.05)
 
-    def stop(self) -> int:
-        """Stops; returns the last sim-time stamp the client had seen before its last setpoint."""
+    def stop(self) -> tuple[int, int]:
+        """Stops; returns (the last sim-time stamp the client had seen before its last setpoint: the
+        setpoint was handled at or after it, a sim-time stamp by which it had been handled)."""
         self._stop.set()
         self._thread.join()
         assert self.last_send_t_ms is not None
-        return self.last_send_t_ms
+        return self.last_send_t_ms, handled_by_ms(self.c)
 
 
 def _offboard(c: MavClient) -> SetpointStream:
@@ -193,11 +209,11 @@ def test_offboard_loss_hold_then_configured_action_and_soft_touchdown() -> None:
         # 1) loss with action "hold": hold within COM_OF_LOSS_T + 0.1 s, and it stays in hold
         s = _offboard(c)
         since = c.mark()
-        t_last = s.stop()
+        t_last, t_handled = s.stop()
         before, after = _switch_time(c, since, "AUTO.LOITER", loss_t + 2.0)
-        print(f"offboard loss -> hold: between {before - t_last} and {after - t_last} ms of sim time")
-        assert after - t_last <= (loss_t + 0.1) * 1e3, (t_last, before, after)
-        assert before - t_last >= (loss_t - 0.1) * 1e3, "hold must not come before COM_OF_LOSS_T"
+        print(f"offboard loss -> hold: between {before - t_handled} and {after - t_last} ms of sim time")
+        assert after - t_handled <= loss_t * 1e3 + SWITCH_SLACK_MS, (t_last, t_handled, before, after)
+        assert before - t_last >= loss_t * 1e3 - SWITCH_SLACK_MS, "hold must not come before COM_OF_LOSS_T"
         st = c.recv("STATUSTEXT", 1.0, cond=lambda m: "offboard" in m.text.lower(), since=since)
         assert st is not None and st.severity <= M.MAV_SEVERITY_CRITICAL
         fly_for(c, act_t + 1.0)  # past COM_FAIL_ACT_T: every HEARTBEAT since the switch still in hold, armed
@@ -208,13 +224,13 @@ def test_offboard_loss_hold_then_configured_action_and_soft_touchdown() -> None:
         assert c.read_param("COM_OBL_RC_ACT") == 4
         s = _offboard(c)
         since = c.mark()
-        t_last = s.stop()
+        t_last, t_handled = s.stop()
         _, after_hold = _switch_time(c, since, "AUTO.LOITER", loss_t + 2.0)
-        assert after_hold - t_last <= (loss_t + 0.1) * 1e3
+        assert after_hold - t_handled <= loss_t * 1e3 + SWITCH_SLACK_MS, (t_last, t_handled, after_hold)
         before_land, after_land = _switch_time(c, since, "AUTO.LAND", loss_t + act_t + 2.0)
-        print(f"offboard loss -> land: between {before_land - t_last} and {after_land - t_last} ms")
-        assert after_land - t_last <= (loss_t + act_t + 0.1) * 1e3, (t_last, before_land, after_land)
-        assert before_land - t_last >= (loss_t + act_t - 0.1) * 1e3
+        print(f"offboard loss -> land: between {before_land - t_handled} and {after_land - t_last} ms")
+        assert after_land - t_handled <= (loss_t + act_t) * 1e3 + SWITCH_SLACK_MS, (t_last, t_handled, before_land, after_land)
+        assert before_land - t_last >= (loss_t + act_t) * 1e3 - SWITCH_SLACK_MS
         t_land_us = after_land * 1000
         wait_until(lambda: c.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 40.0, "on ground")
         wait_until(lambda: c.armed is False, 20.0, "auto disarm after landing")
@@ -251,9 +267,11 @@ def test_vision_source_arm_denied_without_vision_then_vision_loss_lands_softly()
         since = c.mark()
         mocap.set_forwarding(False)  # mocap stops (returns after a send in progress)
         t_last = mocap.last_send_t_ms
+        t_handled = handled_by_ms(c)  # the last vision sample went out on this client's socket too
         before, after = _switch_time(c, since, "AUTO.LAND", delay + 2.0)
-        print(f"vision loss -> land: between {before - t_last} and {after - t_last} ms")
-        assert after - t_last <= (delay + 0.1) * 1e3, (t_last, before, after)
+        print(f"vision loss -> land: between {before - t_handled} and {after - t_last} ms")
+        assert after - t_handled <= delay * 1e3 + SWITCH_SLACK_MS, (t_last, t_handled, before, after)
+        assert before - t_last >= delay * 1e3 - SWITCH_SLACK_MS, "land must not come before COM_POS_FS_DELAY"
         st = c.recv("STATUSTEXT", 1.0, cond=lambda m: "position lost" in m.text.lower(), since=since)
         assert st is not None
         health = c.recv("SYS_STATUS", 1.0)

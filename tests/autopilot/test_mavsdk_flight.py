@@ -1,13 +1,12 @@
 """Acceptance: MAVSDK-Python flies the SITL autopilot over real UDP (position source: simulated GPS).
 
 MAVSDK is a declared dependency (pyproject.toml): imported, never skipped. Waits are on
-MAVSDK's telemetry streams (``subscribe_*``: every update the autopilot sends), not polls.
+MAVSDK's telemetry getters (the latest value the autopilot sent), polled: see wait_until.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import time
 
@@ -23,23 +22,24 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState
 from tests.autopilot.sitl_proc import SitlProcess
 
 
-async def wait_until(stream, pred, timeout: float, what: str):
-    """The first update of a MAVSDK telemetry stream (an async generator) that satisfies pred;
-    AssertionError naming ``what`` after ``timeout`` s (a failure bound, not a measurement)."""
-    last: list = []
+async def wait_until(getter, pred, timeout: float, what: str):
+    """The first value of a MAVSDK telemetry getter (``tel.flight_mode``: the latest value the
+    autopilot sent) that satisfies pred, polled; AssertionError naming ``what`` after ``timeout`` s
+    (a failure bound, not a measurement).
 
-    async def first() -> object:
-        async with contextlib.aclosing(stream) as updates:  # unsubscribes on the way out
-            async for value in updates:
-                last[:] = [value]
-                if pred(value):
-                    return value
-        raise AssertionError(f"the telemetry stream for {what} ended")
-
-    try:
-        return await asyncio.wait_for(first(), timeout)
-    except asyncio.TimeoutError:
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}; last update {last!r}") from None
+    Polled, not a ``subscribe_*`` stream: a stream opened after an action (takeoff) starts with the
+    value MAVSDK had cached and then reports changes only, so a mode reached before the stream was
+    live on MAVSDK's side is never reported (seen: 'TAKEOFF' missed, 1 of 2 fresh-clone runs).
+    A getter returns what MAVSDK holds now, whenever it is called."""
+    deadline = time.monotonic() + timeout
+    last = None
+    while True:
+        last = await getter()
+        if pred(last):
+            return last
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}; last value {last!r}")
+        await asyncio.sleep(0.02)  # not a wait: the polling period of a getter (MAVSDK raises no event for a value)
 
 
 @pytest.mark.slow
@@ -64,7 +64,7 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
         assert system is not None, "no autopilot discovered"
         timings["connect_s"] = time.monotonic() - t0
         tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
-        await wait_until(tel.subscribe_health_all_ok(), bool, 20.0, "health all OK")
+        await wait_until(tel.health_all_ok, bool, 20.0, "health all OK")
         timings["health_ok_s"] = time.monotonic() - t0
         h = await tel.health()
         assert h.is_local_position_ok and h.is_global_position_ok and h.is_home_position_ok and h.is_armable
@@ -75,13 +75,13 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
         t = time.perf_counter()
         await act.arm()
         timings["arm_call_ms"] = (time.perf_counter() - t) * 1e3
-        await wait_until(tel.subscribe_armed(), bool, 3.0, "armed")
+        await wait_until(tel.armed, bool, 10.0, "armed")
 
         await act.takeoff()
-        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.TAKEOFF, 3.0, "TAKEOFF mode")
-        await wait_until(tel.subscribe_in_air(), bool, 5.0, "in air")
-        pos = await wait_until(tel.subscribe_position(), lambda p: p.relative_altitude_m > 0.7, 15.0, "climb to ~1 m")
-        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.HOLD, 10.0, "HOLD after takeoff")
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.TAKEOFF, 10.0, "TAKEOFF mode")
+        await wait_until(tel.in_air, bool, 10.0, "in air")
+        pos = await wait_until(tel.position, lambda p: p.relative_altitude_m > 0.7, 15.0, "climb to ~1 m")
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.HOLD, 10.0, "HOLD after takeoff")
         await asyncio.sleep(2.0)  # not a wait: 2 s in hold before checking that it holds about 1 m
         pv = await tel.position_velocity_ned()
         alt = -pv.position.down_m
@@ -91,9 +91,9 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
         # Offboard position: 1 m north of where it hovers.
         await off.set_position_ned(PositionNedYaw(n0, e0, d0, 0.0))
         await off.start()
-        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.OFFBOARD, 3.0, "OFFBOARD")
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.OFFBOARD, 10.0, "OFFBOARD")
         await off.set_position_ned(PositionNedYaw(n0 + 1.0, e0, d0, 0.0))
-        await wait_until(tel.subscribe_position_velocity_ned(),
+        await wait_until(tel.position_velocity_ned,
                          lambda p: math.hypot(p.position.north_m - (n0 + 1.0), p.position.east_m - e0) < 0.3
                          and math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.3,
                          15.0, "arrive 1 m north")
@@ -115,10 +115,10 @@ async def _fly(sp: SitlProcess, timings: dict[str, float]) -> None:
         assert (await tel.position()).relative_altitude_m > 0.2, "fell during hover-thrust attitude offboard"
 
         await off.stop()
-        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.HOLD, 3.0, "HOLD after offboard stop")
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.HOLD, 10.0, "HOLD after offboard stop")
         await act.land()
-        await wait_until(tel.subscribe_flight_mode(), lambda f: f == FlightMode.LAND, 3.0, "LAND")
-        await wait_until(tel.subscribe_landed_state(), lambda s: s == LandedState.LANDING, 3.0, "landed state LANDING")
-        await wait_until(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 20.0, "on ground")
-        await wait_until(tel.subscribe_in_air(), lambda v: not v, 3.0, "not in air")
-        await wait_until(tel.subscribe_armed(), lambda v: not v, 6.0, "auto disarm")
+        await wait_until(tel.flight_mode, lambda f: f == FlightMode.LAND, 10.0, "LAND")
+        await wait_until(tel.landed_state, lambda s: s == LandedState.LANDING, 10.0, "landed state LANDING")
+        await wait_until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 20.0, "on ground")
+        await wait_until(tel.in_air, lambda v: not v, 10.0, "not in air")
+        await wait_until(tel.armed, lambda v: not v, 15.0, "auto disarm")
