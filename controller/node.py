@@ -135,6 +135,10 @@ class ControllerNode:
             handled += self._guard(name, self._on_input, name, msg) or 0
         if self.lockstep:
             self._engage.serve_pending(self._clock_t_us)  # after the inbox: a reference sent before stays before
+            # What was sent at a tick already handled applies before the next held sample, whether it came
+            # in an earlier drain than the ack that opens the gate or in this one (else one sample late,
+            # depending on how the inbox batched them: two lockstep runs then differed).
+            self._guard("reference/engage", self._apply_deferred)
             # The sitl's messages in their order, each tick once the followed nodes acked the previous one.
             while self._held and self._gate_open():
                 name, msg = self._held.popleft()

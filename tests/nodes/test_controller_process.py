@@ -230,3 +230,80 @@ def test_a_stalled_controller_catches_up_at_once_with_a_bridge_that_went_on():
             proc.send_signal(signal.SIGCONT)
         wait_until(lambda: c.controller_acked(500_000), 20.0, "the backlog worked through")
     assert "going on without" not in c.out, c.out[-2000:]
+
+
+def test_a_reference_sent_at_a_handled_tick_applies_to_the_next_sample_however_the_inbox_batched_it():
+    """docs/lockstep.md step 3: a reference the mission sent at tick t_k applies from the first sample
+    after t_k, whether it reached the controller's inbox in an earlier drain than the mission's ack of
+    t_k or in the same one. Before the fix it applied one sample late when they came together (the held
+    sample was handled before the deferred reference): two lockstep `uam compare` runs differed (the PD
+    flight started its figure-eight at 7.005 s in one, 7.015 s in the other). The controller is stopped
+    (SIGSTOP) while the reference and both acks are sent, so that it finds them in one drain."""
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "pd",
+         "--lockstep-follow", "bridge,mission", "--set", f"vehicle.name={VEHICLE}",
+         "--set", f"zenoh.listen=[tcp/127.0.0.1:{port}]"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        keys = Keys(VEHICLE)
+        with open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as s:
+            pubs = {name: TypedPublisher(s, keys.key(name), cls) for name, cls in [
+                ("mocap", MocapSample), ("joints_state", JointState), ("reference", ReferenceTrajectory),
+                ("clock", Clock), ("lockstep_ack", LockstepAck)]}
+            status = Mailbox(s, keys.controller_status, ControllerStatus, capacity=10_000)
+            acks = Mailbox(s, keys.lockstep_ack, LockstepAck, capacity=10_000)
+            got: set[int] = set()
+            wait_queryable(s, keys.controller_engage, 20.0)
+            for pub in pubs.values():
+                wait_matched(pub, 10.0, f"the controller's subscriber of {pub.key}")
+
+            def controller_acked(t_us: int) -> bool:
+                got.update(a.t_us for a in acks.drain() if a.node == "controller")
+                return t_us in got
+
+            def ack(node: str, t_us: int) -> None:
+                pubs["lockstep_ack"].put(LockstepAck(t_us=t_us, seq=0, node=node))
+
+            def tick(t_us: int) -> None:  # as the sitl: the sample measured 5 ms before, then the tick
+                pubs["joints_state"].put(joints(t_us))
+                pubs["mocap"].put(mocap(t_us - 5_000))
+                pubs["clock"].put(Clock(t_us=t_us, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
+
+            def hold(t_us: int, x_m: float) -> ReferenceTrajectory:
+                return ReferenceTrajectory(t_us=t_us, seq=0, kind=ReferenceKind.HOLD, t0_us=t_us,
+                                           origin_enu_m=(x_m, 0.0, 1.0))
+
+            wait_until(lambda: controller_acked(0), 15.0, "the controller's hello")
+            pubs["reference"].put(hold(0, 0.0))
+            engage = ControllerEngageRequest(t_us=0, seq=1, engage=True)  # e1 is reported while engaged
+            wait_until(lambda: call_service(s, keys.controller_engage, engage, 5.0).result is ServiceResult.OK,
+                       10.0, "engaged once the reference is in")
+            ack("mission", 0)
+            ack("bridge", 0)
+            for t in (10_000, 20_000):
+                tick(t)
+                wait_until(lambda: controller_acked(t), 10.0, f"the ack of tick {t} us")
+                ack("mission", t)
+                ack("bridge", t)
+            tick(30_000)
+            wait_until(lambda: controller_acked(30_000), 10.0, "the ack of tick 30 ms")
+            tick(40_000)  # held: the mission and the bridge have not acked 30 ms yet
+            proc.send_signal(signal.SIGSTOP)
+            try:
+                pubs["reference"].put(hold(30_000, 1.0))  # sent at tick 30 ms: applies from the 35 ms sample
+                ack("mission", 30_000)
+                ack("bridge", 30_000)
+            finally:
+                proc.send_signal(signal.SIGCONT)
+            wait_until(lambda: controller_acked(40_000), 10.0, "the ack of tick 40 ms")
+            by_t = {m.t_us: m for m in status.drain()}
+            assert by_t[25_000].e1_m[0] == pytest.approx(0.02), "the 25 ms sample: the old reference"
+            assert by_t[35_000].e1_m[0] == pytest.approx(0.02 - 1.0), (
+                "the 35 ms sample must use the reference sent at tick 30 ms", by_t[35_000].e1_m)
+            for mb in (status, acks):
+                mb.undeclare()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=10)
