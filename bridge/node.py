@@ -202,17 +202,17 @@ class BridgeNode:
                 ep.close()
             raise
         self.fcu = self.endpoints["fcu"]
-        # With signing on, the endpoints whose frames are verified with the key: the FCU's always,
-        # and every forwarding endpoint that anyone can talk to (docs/bridge.md "Who is the peer"),
-        # so that the bridge never signs a stranger's frames for the FCU. One verifier each: its
-        # counters say where a refused frame came from.
+        # With signing on, every endpoint checks the signed frames it receives, and the FCU's and
+        # every forwarding endpoint that anyone can talk to also refuse unsigned ones (docs/bridge.md
+        # "Who is the peer"), so that the bridge never signs a stranger's frames for the FCU. One
+        # verifier per endpoint (its counters say where a refused frame came from), ONE table of
+        # stream timestamps for all: a signed frame accepted on one endpoint is a replay on any other.
         self.verifiers: dict[str, Verifier] = {}
+        self._authenticated: set[str] = set()  # tcp-l client links that sent a correctly signed frame
         if self.verifier is not None:
             for name, ep in self.endpoints.items():
-                if ep is self.fcu:
-                    self.verifiers[name] = self.verifier
-                elif ep.open_to_anyone:
-                    self.verifiers[name] = Verifier(key)
+                self.verifiers[name] = self.verifier if ep is self.fcu else Verifier(
+                    key, stream_timestamps=self.verifier.stream_timestamps)
         self.framers: dict[str, Framer] = {}
         self.router = Router(b.system_id, b.component_id)
 
@@ -509,6 +509,7 @@ class BridgeNode:
         for name, ep in self.endpoints.items():
             for gone in ep.tick(now):
                 self.router.forget_link(gone)
+                self._authenticated.discard(gone)
                 self.framers.pop(gone, None)
         deadline = min(self._next_heartbeat, self._next_status, self._next_timesync, self.runner.next_deadline())
         if self.lockstep and self._clock is None:
@@ -536,7 +537,7 @@ class BridgeNode:
         frames = framer.feed(data, datagram)
         for frame in frames:
             try:
-                if self._admit(ep, frame, addr):
+                if self._admit(ep, link, frame, addr):
                     self._on_frame(ep, link, frame, now)
             except Exception:  # a bug in handling one frame must not stop the link
                 self.c["frame_exceptions"] += 1
@@ -546,37 +547,61 @@ class BridgeNode:
                                   "frame_exceptions)", link, frame.msgid)
         return bool(frames)
 
-    def _admit(self, ep: Endpoint, f: Frame, addr: object) -> bool:
+    def _admit(self, ep: Endpoint, link: str, f: Frame, addr: object) -> bool:
         """The peer rule, the same for every endpoint (docs/bridge.md "Who is the peer"): may this
-        CRC-valid frame from ``addr`` (None on tcp/serial) be acted on, and does it make ``addr`` the peer?
+        CRC-valid frame from ``addr`` (None on tcp/serial) on ``link`` be acted on, and does it make
+        ``addr`` the peer?
 
         1. A remote named in the URL is kept: a frame from any other sender is dropped before
            anything looks at it (no peer change, no routing, no verifier state).
-        2. With signing on, a verified endpoint (the FCU's; a forwarding one anyone can reach)
-           takes a frame only if it passes the signature check (signed with the key, fresh
-           timestamp) or is unsigned and allowlisted (as PX4). Only a signed frame may make its
-           sender the peer; an allowlisted unsigned frame from a sender that is not the peer
-           is dropped: otherwise a stranger's unsigned HEARTBEAT would take the link.
-        3. Otherwise (no signing, or a trusted forwarding endpoint) every valid frame is taken and
-           a learnt remote follows its last sender (mavconn).
+        2. Nobody else has the bridge's ids, and on a forwarding endpoint nobody has the FCU's: such
+           a frame is a replay of ours or the FCU's, or a host posing as the FCU to be routed the
+           FCU's traffic. Dropped and counted.
+        3. With signing on, a signed frame must pass the signature check (one stream table for all
+           endpoints: a frame seen on one is a replay on another). Only such a frame may make its
+           sender the peer (on the FCU's endpoint, only with the FCU's ids) or admit a tcp-l client.
+           Unsigned frames: on an endpoint bound to one party (a named UDP remote, tcp client,
+           serial) forwarded and signed by the bridge; on the FCU's and on one anyone can reach
+           (learnt or broadcast UDP, tcp-l) only allowlisted ones (as PX4), and only from the peer
+           or an admitted client: otherwise a stranger's unsigned HEARTBEAT would take the link.
+        4. Otherwise (no signing) every valid frame is taken and a learnt remote follows its last
+           sender (mavconn).
         """
+        b = self.b
         if addr is not None and ep.named_remote and not ep.is_peer(addr):
             ep.drop_not_peer(addr, "the sender is not the remote named in the URL")
+            return False
+        ids = (f.sysid, f.compid)
+        if ids == (b.system_id, b.component_id) or (ep is not self.fcu and ids == (b.target_system_id,
+                                                                                 b.target_component_id)):
+            self.c[f"{ep.name}_rx_ids_refused"] += 1  # nobody else is the bridge, or the FCU on this side
             return False
         verifier = self.verifiers.get(ep.name)
         if verifier is None:
             if addr is not None:
                 ep.accept_peer(addr)
             return True
-        if not verifier.verify(f):
-            self.c[f"{ep.name}_rx_signing_rejected"] += 1
-            return False
         if f.signed:
+            if not verifier.verify(f):
+                self.c[f"{ep.name}_rx_signing_rejected"] += 1
+                return False
             self.signer.observe(Verifier.timestamp_of(f))  # never sign older than a timestamp we accepted
-            if addr is not None:
+            if addr is None:
+                self._authenticated.add(link)
+            elif ep is not self.fcu or ids == (b.target_system_id, b.target_component_id):
                 ep.accept_peer(addr)
             return True
-        if addr is None or ep.is_peer(addr):
+        if not (ep is self.fcu or ep.open_to_anyone):
+            return True  # bound to one party: its unsigned frames are signed by the bridge on the FCU leg
+        if not verifier.verify(f):  # unsigned and not allowlisted
+            self.c[f"{ep.name}_rx_signing_rejected"] += 1
+            return False
+        if addr is None:
+            if ep is self.fcu or link in self._authenticated:
+                return True
+            ep.counters["rx_not_peer"] += 1  # a tcp-l client that has not signed a frame yet
+            return False
+        if ep.is_peer(addr):
             return True
         ep.drop_not_peer(addr, "unsigned frames do not make a peer with signing on")
         return False
@@ -606,7 +631,11 @@ class BridgeNode:
     def _all_links(self) -> list[str]:
         out: list[str] = []
         for ep in self.endpoints.values():
-            out.extend(ep.links())
+            if self.verifier is not None and ep.spec.kind == "tcp-l":
+                # with signing on, a tcp-l client is routed nothing before it sent a correctly signed frame
+                out.extend(link for link in ep.links() if link in self._authenticated)
+            else:
+                out.extend(ep.links())
         return out
 
     def _endpoint_of(self, link: str) -> Endpoint | None:

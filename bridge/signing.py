@@ -87,11 +87,14 @@ class Verifier:
     """Accepts a frame only if correctly signed with a fresh timestamp, or unsigned and allowed."""
 
     def __init__(self, key: bytes, allowed_unsigned: Iterable[int] = DEFAULT_ALLOWED_UNSIGNED,
-                 clock: Callable[[], int] = now_signing_timestamp) -> None:
+                 clock: Callable[[], int] = now_signing_timestamp,
+                 stream_timestamps: dict[tuple[int, int, int], int] | None = None) -> None:
         self.key = key
         self.allowed_unsigned = frozenset(allowed_unsigned)
         self._clock = clock
-        self.stream_timestamps: dict[tuple[int, int, int], int] = {}
+        # Pass one table to several verifiers (one per link, for their counters): a frame accepted
+        # on one link is then a replay on every other, as a MAVLink system keeps one table.
+        self.stream_timestamps: dict[tuple[int, int, int], int] = {} if stream_timestamps is None else stream_timestamps
         self.accepted = 0
         self.unsigned_accepted = 0
         self.rejected_unsigned = 0

@@ -343,6 +343,26 @@ def test_unsigned_heartbeat_is_accepted_from_a_peer_but_makes_no_peer(stack, att
     assert counts(st3) == (st2.errors_count2 + 1, st2.errors_count3)
 
 
+@pytest.mark.parametrize("link", LINKS)
+def test_the_autopilots_own_signed_frames_sent_back_make_no_peer(stack, attack, link):
+    """A stranger replays a signed frame the autopilot itself sent (picked up off the link). Its own
+    streams are not in its table of others' streams, so the frame would verify: refused because nobody
+    else has the autopilot's ids, counted as a replay; the stranger gets no telemetry. Found in review:
+    eight such replays from eight ports filled the link's peer table."""
+    peer = stack.peer[link]
+    since = peer.mark()
+    own = wait_until(lambda: next((m for m in peer.messages_since(since, "HEARTBEAT")
+                                   if m.get_srcSystem() == 1 and m.get_srcComponent() == 1), None),
+                     10, "a signed HEARTBEAT of the autopilot")
+    frame = bytes(own.get_msgbuf())
+    assert frame[2] & 0x01, "the autopilot signs its frames"
+    st0, _ = peer.probe()
+    a = attack(link)
+    a.raw(frame)
+    st1 = refused(stack, link, a, peer.mark())
+    assert counts(st1) == (st0.errors_count2 + 1, st0.errors_count3 + 1)
+
+
 # ------------------------------------------------------------------ the bridge's end of the onboard link
 def test_bridge_end_of_the_onboard_link_refuses_strangers(stack):
     """Unsigned, wrong-key and forged far-future frames with the autopilot's ids, sent to the bridge's FCU

@@ -64,12 +64,13 @@ class LinkCounters:
     # allowlisted frames without a valid signature from a sender that is neither the remote nor a
     # learned peer: dropped (already counted in rx_unsigned_dropped or rx_bad_signature)
     rx_allowlisted_not_peer: int = 0
+    rx_own_ids: int = 0  # with signing: frames claiming our own ids (a replay of ours), never a peer's
     tx_messages: int = 0
     tx_errors: int = 0
 
     def dropped(self) -> int:
         return (self.rx_bad_crc + self.rx_unknown_msg + self.rx_malformed + self.rx_unsigned_dropped
-                + self.rx_bad_signature + self.rx_replay)
+                + self.rx_bad_signature + self.rx_replay + self.rx_own_ids)
 
 
 class Signing:
@@ -344,6 +345,11 @@ class MavlinkLink:
         """'signed' (verified), 'allowlisted' (accepted unsigned or badly signed, as PX4, from a
         peer: handled, but it teaches no peer) or None (dropped and counted)."""
         c = self.counters
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == (self.enc.srcSystem, self.enc.srcComponent):
+            # Nobody else has our ids: our own signed frames replayed (the stream table holds only
+            # what others sent, so they would verify) must not teach a peer or fill the peer table.
+            c.rx_own_ids += 1
+            return None
         msgid = msg.get_msgId()
         verdict = "unsigned"
         if signed:

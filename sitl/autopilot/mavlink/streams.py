@@ -127,8 +127,8 @@ def sys_status(ap: "Autopilot"):
     # signature, replay), of which replays, and input values refused (commands, setpoints, parameters).
     # Handler exceptions are no refusal and not in errors_count4: see handler_exceptions().
     framing = sum(c.rx_bad_crc + c.rx_malformed + c.rx_unknown_msg for c in cs)
-    signing = sum(c.rx_unsigned_dropped + c.rx_bad_signature + c.rx_replay for c in cs)
-    replay = sum(c.rx_replay for c in cs)
+    signing = sum(c.rx_unsigned_dropped + c.rx_bad_signature + c.rx_replay + c.rx_own_ids for c in cs)
+    replay = sum(c.rx_replay + c.rx_own_ids for c in cs)  # our own frames sent back count as replays
     refused = sum(ap.protocol.rejected.values())
     return M.MAVLink_sys_status_message(
         onboard_control_sensors_present=present, onboard_control_sensors_enabled=enabled,
