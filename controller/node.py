@@ -200,6 +200,14 @@ class ControllerNode:
     def _on_ack(self, ack: LockstepAck) -> None:
         if ack.node not in self.follow and ack.node not in self._dropped:
             return
+        if ack.leaving:
+            # A followed node that is done (the mission) leaves: no longer waited for, and not taken
+            # for a stalled one (no 2 s hold, no "going on without").
+            self.follow = tuple(n for n in self.follow if n != ack.node)
+            self._dropped.discard(ack.node)
+            self._acked.pop(ack.node, None)
+            log.info("lockstep: %s left at t_us=%d", ack.node, ack.t_us)
+            return
         if ack.t_us > self._clock_seen_us + 2 * self._tick_us:
             # No node can ack a tick the sitl has not published, and the sitl publishes the next
             # only after the acks of this one: an ack may overtake its tick (another link), but
@@ -265,7 +273,16 @@ class ControllerNode:
                 self._set_reference(item)
             else:
                 req, reply = item  # type: ignore[misc]
-                reply(self._on_engage(req))
+                try:
+                    answer = self._on_engage(req)
+                except Exception as exc:  # a bug: counted and logged once, and the caller still gets an answer
+                    self.counters.exceptions += 1
+                    if "engage" not in self._failed:
+                        self._failed.add("engage")
+                        log.exception("engage request: handling raised (a bug); further ones only counted")
+                    answer = ServiceReply(t_us=self._clock_t_us, seq=self._next_seq(), result=ServiceResult.ERROR,
+                                          reason=f"engage failed: {type(exc).__name__}: {exc}")
+                reply(answer)
 
     def _set_reference(self, ref: ReferenceTrajectory) -> None:
         try:

@@ -194,6 +194,7 @@ class ServiceServer(Generic[M]):
         self._wakeup = wakeup or threading.Event()
         self.served = 0
         self.bad_requests = 0
+        self.handler_exceptions = 0  # handler bugs (answered ERROR), never refusals
         self._queryable = session.declare_queryable(key, self._on_query)
 
     def _on_query(self, query: zenoh.Query) -> None:
@@ -220,8 +221,11 @@ class ServiceServer(Generic[M]):
             return ServiceReply(t_us=t_us, seq=self.served, result=ServiceResult.ERROR, reason=str(exc))
         try:
             return self._handler(request)
-        except Exception as exc:  # a handler bug must still answer, and be visible
-            log.exception("%s: handler failed", self.key)
+        except Exception as exc:  # a handler bug must still answer, and be visible (the traceback once)
+            self.handler_exceptions += 1
+            if self.handler_exceptions == 1:
+                log.exception("%s: handler failed (a bug; further failures only counted in handler_exceptions)",
+                              self.key)
             return ServiceReply(t_us=t_us, seq=self.served, result=ServiceResult.ERROR, reason=f"handler failed: {exc}")
 
     def undeclare(self) -> None:
@@ -379,6 +383,7 @@ class DeferredServiceServer(Generic[M]):
         self.received = 0
         self.served = 0
         self.bad_requests = 0
+        self.handler_exceptions = 0  # handler bugs (answered ERROR), never refusals
         self._queryable = session.declare_queryable(key, self._on_query)
 
     def _on_query(self, query: zenoh.Query) -> None:
@@ -404,7 +409,10 @@ class DeferredServiceServer(Generic[M]):
             try:
                 self._handler(request, pending)
             except Exception as exc:
-                log.exception("%s: handler failed", self.key)
+                self.handler_exceptions += 1
+                if self.handler_exceptions == 1:  # the traceback once; a stream of bad requests must not flood the log
+                    log.exception("%s: handler failed (a bug; further failures only counted in handler_exceptions)",
+                                  self.key)
                 pending.reply(ServiceReply(t_us=t_us, seq=self.served, result=ServiceResult.ERROR,
                                            reason=f"handler failed: {exc}"))
         return len(queries)

@@ -307,3 +307,47 @@ def test_a_reference_sent_at_a_handled_tick_applies_to_the_next_sample_however_t
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.communicate(timeout=10)
+
+
+def test_a_followed_mission_that_leaves_is_no_longer_waited_for():
+    """Vehicle.close() sends a leaving ack (docs/lockstep.md step 8): the controller stops following
+    the mission at once; before, it held the stream for FOLLOW_LOST_S and logged 'going on without'
+    after every flight."""
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "pd",
+         "--lockstep-follow", "bridge,mission", "--set", f"vehicle.name={VEHICLE}",
+         "--set", f"zenoh.listen=[tcp/127.0.0.1:{port}]"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        keys = Keys(VEHICLE)
+        with open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as s:
+            clock = TypedPublisher(s, keys.clock, Clock)
+            ack_pub = TypedPublisher(s, keys.lockstep_ack, LockstepAck)
+            acks = Mailbox(s, keys.lockstep_ack, LockstepAck, capacity=10_000)
+            got: set[int] = set()
+            wait_queryable(s, keys.controller_engage, 20.0)
+            wait_matched(clock, 10.0, "the controller's clock subscriber")
+
+            def acked(t_us: int) -> bool:
+                got.update(a.t_us for a in acks.drain() if a.node == "controller")
+                return t_us in got
+
+            wait_until(lambda: acked(0), 15.0, "the controller's hello")
+            for node in ("bridge", "mission"):
+                ack_pub.put(LockstepAck(t_us=0, seq=0, node=node))
+            clock.put(Clock(t_us=10_000, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
+            wait_until(lambda: acked(10_000), 10.0, "the ack of tick 10 ms")
+            ack_pub.put(LockstepAck(t_us=10_000, seq=0, node="bridge"))
+            ack_pub.put(LockstepAck(t_us=10_000, seq=0, node="mission", leaving=True))
+            clock.put(Clock(t_us=20_000, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
+            wait_until(lambda: acked(20_000), 10.0, "the ack of tick 20 ms (the bridge's ack of 10 ms is in)")
+            ack_pub.put(LockstepAck(t_us=20_000, seq=0, node="bridge"))  # the mission acks nothing any more
+            clock.put(Clock(t_us=30_000, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
+            wait_until(lambda: acked(30_000), 10.0, "the ack of tick 30 ms, with the bridge's ack alone")
+            acks.undeclare()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=10)
+    assert "mission left" in out and "going on without" not in out, out[-2000:]
