@@ -138,10 +138,11 @@ def test_controller_process_end_to_end(controller_proc):
 
 
 @contextlib.contextmanager
-def _controller_following_the_bridge():
-    """`uam controller --lockstep-follow bridge` as a process; the test plays the sitl (ticks) and
-    the bridge (its acks). Yields (process, driver); the process is stopped on exit and its
-    output left in driver.out.
+def _controller_following_the_bridge(follow: str = "bridge"):
+    """`uam controller --lockstep-follow FOLLOW` (PD) as a process; the test plays the sitl (ticks)
+    and the followed nodes (their acks: ``driver.ack(node, t_us)``, ``driver.bridge_ack(t_us)``).
+    Yields (process, driver); ``driver.session`` is the test's Zenoh session; the process is stopped
+    on exit and its output left in driver.out.
 
     ``driver.handled_tick()`` is the marker for "held": the newest tick the controller has
     handled, as its engage service reports it (ServiceReply.t_us), asked after everything the
@@ -151,7 +152,7 @@ def _controller_following_the_bridge():
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "pd",
-         "--lockstep-follow", "bridge", "--set", f"vehicle.name={VEHICLE}",
+         "--lockstep-follow", follow, "--set", f"vehicle.name={VEHICLE}",
          "--set", f"zenoh.listen=[tcp/127.0.0.1:{port}]"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )
@@ -181,8 +182,12 @@ def _controller_following_the_bridge():
             driver.controller_acked = controller_acked
             driver.handled_tick = handled_tick
             driver.tick = lambda t_us: clock.put(Clock(t_us=t_us, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
-            driver.bridge_ack = lambda t_us: ack_pub.put(LockstepAck(t_us=t_us, seq=0, node="bridge"))
+            driver.ack = lambda node, t_us, leaving=False: ack_pub.put(
+                LockstepAck(t_us=t_us, seq=0, node=node, leaving=leaving))
+            driver.bridge_ack = lambda t_us: driver.ack("bridge", t_us)
+            driver.session, driver.keys = s, keys
             yield proc, driver
+            acks.undeclare()
     finally:
         proc.send_signal(signal.SIGTERM)
         driver.out, _ = proc.communicate(timeout=10)
@@ -238,116 +243,76 @@ def test_a_reference_sent_at_a_handled_tick_applies_to_the_next_sample_however_t
     t_k or in the same one. Before the fix it applied one sample late when they came together (the held
     sample was handled before the deferred reference): two lockstep `uam compare` runs differed (the PD
     flight started its figure-eight at 7.005 s in one, 7.015 s in the other). The controller is stopped
-    (SIGSTOP) while the reference and both acks are sent, so that it finds them in one drain."""
-    port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "pd",
-         "--lockstep-follow", "bridge,mission", "--set", f"vehicle.name={VEHICLE}",
-         "--set", f"zenoh.listen=[tcp/127.0.0.1:{port}]"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    try:
-        keys = Keys(VEHICLE)
-        with open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as s:
-            pubs = {name: TypedPublisher(s, keys.key(name), cls) for name, cls in [
-                ("mocap", MocapSample), ("joints_state", JointState), ("reference", ReferenceTrajectory),
-                ("clock", Clock), ("lockstep_ack", LockstepAck)]}
-            status = Mailbox(s, keys.controller_status, ControllerStatus, capacity=10_000)
-            acks = Mailbox(s, keys.lockstep_ack, LockstepAck, capacity=10_000)
-            got: set[int] = set()
-            wait_queryable(s, keys.controller_engage, 20.0)
-            for pub in pubs.values():
-                wait_matched(pub, 10.0, f"the controller's subscriber of {pub.key}")
+    (SIGSTOP) while the reference and both acks are sent, so that it usually finds them in one drain;
+    eight rounds (the old code failed 3 of 3 runs of this test)."""
+    with _controller_following_the_bridge("bridge,mission") as (proc, c):
+        s, keys = c.session, c.keys
+        pubs = {name: TypedPublisher(s, keys.key(name), cls) for name, cls in [
+            ("mocap", MocapSample), ("joints_state", JointState), ("reference", ReferenceTrajectory)]}
+        status = Mailbox(s, keys.controller_status, ControllerStatus, capacity=10_000)
+        for pub in pubs.values():
+            wait_matched(pub, 10.0, f"the controller's subscriber of {pub.key}")
 
-            def controller_acked(t_us: int) -> bool:
-                got.update(a.t_us for a in acks.drain() if a.node == "controller")
-                return t_us in got
+        def tick(t_us: int) -> None:  # as the sitl: the sample measured 5 ms before, then the tick
+            pubs["joints_state"].put(joints(t_us))
+            pubs["mocap"].put(mocap(t_us - 5_000))
+            c.tick(t_us)
 
-            def ack(node: str, t_us: int) -> None:
-                pubs["lockstep_ack"].put(LockstepAck(t_us=t_us, seq=0, node=node))
+        def hold(t_us: int, x_m: float) -> ReferenceTrajectory:
+            return ReferenceTrajectory(t_us=t_us, seq=0, kind=ReferenceKind.HOLD, t0_us=t_us, origin_enu_m=(x_m, 0.0, 1.0))
 
-            def tick(t_us: int) -> None:  # as the sitl: the sample measured 5 ms before, then the tick
-                pubs["joints_state"].put(joints(t_us))
-                pubs["mocap"].put(mocap(t_us - 5_000))
-                pubs["clock"].put(Clock(t_us=t_us, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
-
-            def hold(t_us: int, x_m: float) -> ReferenceTrajectory:
-                return ReferenceTrajectory(t_us=t_us, seq=0, kind=ReferenceKind.HOLD, t0_us=t_us,
-                                           origin_enu_m=(x_m, 0.0, 1.0))
-
-            wait_until(lambda: controller_acked(0), 15.0, "the controller's hello")
-            pubs["reference"].put(hold(0, 0.0))
-            engage = ControllerEngageRequest(t_us=0, seq=1, engage=True)  # e1 is reported while engaged
-            wait_until(lambda: call_service(s, keys.controller_engage, engage, 5.0).result is ServiceResult.OK,
-                       10.0, "engaged once the reference is in")
-            ack("mission", 0)
-            ack("bridge", 0)
-            for t in (10_000, 20_000):
+        wait_until(lambda: c.controller_acked(0), 15.0, "the controller's hello")
+        pubs["reference"].put(hold(0, 0.0))
+        engage = ControllerEngageRequest(t_us=0, seq=1, engage=True)  # e1 is reported while engaged
+        wait_until(lambda: call_service(s, keys.controller_engage, engage, 5.0).result is ServiceResult.OK,
+                   10.0, "engaged once the reference is in")
+        for t in (0, 10_000, 20_000):
+            if t:
                 tick(t)
-                wait_until(lambda: controller_acked(t), 10.0, f"the ack of tick {t} us")
-                ack("mission", t)
-                ack("bridge", t)
-            tick(30_000)
-            wait_until(lambda: controller_acked(30_000), 10.0, "the ack of tick 30 ms")
-            tick(40_000)  # held: the mission and the bridge have not acked 30 ms yet
+                wait_until(lambda: c.controller_acked(t), 10.0, f"the ack of tick {t} us")
+            c.ack("mission", t)
+            c.bridge_ack(t)
+        x_ref = 0.0
+        for k in range(3, 19, 2):  # 8 rounds: whether a round finds them in one drain is up to the threads
+            t, t_next = k * 10_000, (k + 1) * 10_000
+            tick(t)
+            wait_until(lambda: c.controller_acked(t), 10.0, f"the ack of tick {t} us")
+            tick(t_next)  # held: the mission and the bridge have not acked t yet
             proc.send_signal(signal.SIGSTOP)
             try:
-                pubs["reference"].put(hold(30_000, 1.0))  # sent at tick 30 ms: applies from the 35 ms sample
-                ack("mission", 30_000)
-                ack("bridge", 30_000)
+                pubs["reference"].put(hold(t, 1.0 - x_ref))  # sent at tick t: applies from the t + 5 ms sample
+                c.ack("mission", t)
+                c.bridge_ack(t)
             finally:
                 proc.send_signal(signal.SIGCONT)
-            wait_until(lambda: controller_acked(40_000), 10.0, "the ack of tick 40 ms")
+            wait_until(lambda: c.controller_acked(t_next), 10.0, f"the ack of tick {t_next} us")
+            c.ack("mission", t_next)
+            c.bridge_ack(t_next)
             by_t = {m.t_us: m for m in status.drain()}
-            assert by_t[25_000].e1_m[0] == pytest.approx(0.02), "the 25 ms sample: the old reference"
-            assert by_t[35_000].e1_m[0] == pytest.approx(0.02 - 1.0), (
-                "the 35 ms sample must use the reference sent at tick 30 ms", by_t[35_000].e1_m)
-            for mb in (status, acks):
-                mb.undeclare()
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.communicate(timeout=10)
+            assert by_t[t - 5_000].e1_m[0] == pytest.approx(0.02 - x_ref), f"the {t - 5_000} us sample: the old reference"
+            x_ref = 1.0 - x_ref
+            assert by_t[t + 5_000].e1_m[0] == pytest.approx(0.02 - x_ref), (
+                f"the {t + 5_000} us sample must use the reference sent at tick {t} us", by_t[t + 5_000].e1_m)
+        status.undeclare()
+        for pub in pubs.values():
+            pub.undeclare()
 
 
 def test_a_followed_mission_that_leaves_is_no_longer_waited_for():
     """Vehicle.close() sends a leaving ack (docs/lockstep.md step 8): the controller stops following
     the mission at once; before, it held the stream for FOLLOW_LOST_S and logged 'going on without'
     after every flight."""
-    port = free_port()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uam.cli", "controller", "--pacing", "lockstep", "--controller", "pd",
-         "--lockstep-follow", "bridge,mission", "--set", f"vehicle.name={VEHICLE}",
-         "--set", f"zenoh.listen=[tcp/127.0.0.1:{port}]"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-    )
-    try:
-        keys = Keys(VEHICLE)
-        with open_session(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",))) as s:
-            clock = TypedPublisher(s, keys.clock, Clock)
-            ack_pub = TypedPublisher(s, keys.lockstep_ack, LockstepAck)
-            acks = Mailbox(s, keys.lockstep_ack, LockstepAck, capacity=10_000)
-            got: set[int] = set()
-            wait_queryable(s, keys.controller_engage, 20.0)
-            wait_matched(clock, 10.0, "the controller's clock subscriber")
-
-            def acked(t_us: int) -> bool:
-                got.update(a.t_us for a in acks.drain() if a.node == "controller")
-                return t_us in got
-
-            wait_until(lambda: acked(0), 15.0, "the controller's hello")
-            for node in ("bridge", "mission"):
-                ack_pub.put(LockstepAck(t_us=0, seq=0, node=node))
-            clock.put(Clock(t_us=10_000, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
-            wait_until(lambda: acked(10_000), 10.0, "the ack of tick 10 ms")
-            ack_pub.put(LockstepAck(t_us=10_000, seq=0, node="bridge"))
-            ack_pub.put(LockstepAck(t_us=10_000, seq=0, node="mission", leaving=True))
-            clock.put(Clock(t_us=20_000, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
-            wait_until(lambda: acked(20_000), 10.0, "the ack of tick 20 ms (the bridge's ack of 10 ms is in)")
-            ack_pub.put(LockstepAck(t_us=20_000, seq=0, node="bridge"))  # the mission acks nothing any more
-            clock.put(Clock(t_us=30_000, seq=0, pacing=Pacing.LOCKSTEP, speed_factor=1.0))
-            wait_until(lambda: acked(30_000), 10.0, "the ack of tick 30 ms, with the bridge's ack alone")
-            acks.undeclare()
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=10)
-    assert "mission left" in out and "going on without" not in out, out[-2000:]
+    with _controller_following_the_bridge("bridge,mission") as (_, c):
+        wait_until(lambda: c.controller_acked(0), 15.0, "the controller's hello")
+        c.ack("mission", 0)
+        c.bridge_ack(0)
+        c.tick(10_000)
+        wait_until(lambda: c.controller_acked(10_000), 10.0, "the ack of tick 10 ms")
+        c.bridge_ack(10_000)
+        c.ack("mission", 10_000, leaving=True)
+        c.tick(20_000)
+        wait_until(lambda: c.controller_acked(20_000), 10.0, "the ack of tick 20 ms")
+        c.bridge_ack(20_000)  # the mission acks nothing any more
+        c.tick(30_000)
+        wait_until(lambda: c.controller_acked(30_000), 10.0, "the ack of tick 30 ms, with the bridge's ack alone")
+    assert "mission left" in c.out and "going on without" not in c.out, c.out[-2000:]
