@@ -846,11 +846,13 @@ class BridgeNode:
                                                   MAV_STATE_ACTIVE, 3)
         buf = self._pack(msg)
         signed = self.signer.sign(buf) if self.signer is not None else buf
-        for name, ep in self.endpoints.items():
+        for link in self._all_links():  # every link the bridge routes to (not a tcp-l client yet to sign)
+            ep = self._endpoint_of(link)
+            if ep is None:
+                continue
             data = signed if ep is self.fcu else buf
-            for link in ep.links():
-                if ep.send(link, data) and ep is self.fcu:
-                    self.fcu_last_seq_sent = (self.mav.seq - 1) % 256
+            if ep.send(link, data) and ep is self.fcu:
+                self.fcu_last_seq_sent = (self.mav.seq - 1) % 256
         self.frames_to_fcu += 1
 
     def _boot_ms(self) -> int:

@@ -110,10 +110,11 @@ def test_with_signing_a_tcp_l_client_is_routed_nothing_until_it_signs_a_frame():
                         and c["gcs0_signing_accepted"] > c0.get("gcs0_signing_accepted", 0), "both clients read")
         keyed_parser = mavlink2.MAVLink(None)
         got: list = []
-        wait_until(lambda: got.extend(_tcp_frames(keyed, keyed_parser)) or any(
-            m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 for m in got), 10,
-            "the FCU's HEARTBEAT routed to the keyed client")
-        # the keyless client connected first and has been connected longer: it received nothing
+        wait_until(lambda: got.extend(_tcp_frames(keyed, keyed_parser)) or {1, 191} <= {
+            m.get_srcComponent() for m in got if m.get_type() == "HEARTBEAT"}, 10,
+            "the FCU's HEARTBEAT routed to the keyed client, and the bridge's own")
+        # The markers: the keyless client connected first, so the bridge's loop serves its link first
+        # (routing, and its own 1 Hz HEARTBEAT to every link); it received nothing
         assert _tcp_frames(keyless, mavlink2.MAVLink(None)) == [], "a keyless tcp-l client was routed frames"
     finally:
         keyless.close()
