@@ -33,6 +33,7 @@ def test_a_signed_frame_seen_on_one_endpoint_is_a_replay_on_every_other():
     try:
         b.connected()
         gcs.target = ("127.0.0.1", b.ready["endpoints"]["gcs0"]["local"][1])
+        peers0 = b.peer_changes()  # the learnt FCU's own first (a status may predate it)
         c0 = b.counters()
         frame = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gcs.signer(KEY, now_signing_timestamp(), 7))
         gcs.send_raw(frame)  # genuine, on the GCS endpoint: accepted there, its stream recorded
@@ -41,7 +42,7 @@ def test_a_signed_frame_seen_on_one_endpoint_is_a_replay_on_every_other():
         b.stranger.send_raw(frame)  # the same bytes to the FCU port
         c = b.wait_counters(lambda c: c["signing_rejected_timestamp"] > c0["signing_rejected_timestamp"],
                             "the replay refused on the FCU endpoint")
-        assert c["event_endpoint_peer"] == c0["event_endpoint_peer"], "the replayer became a peer"
+        assert c["event_endpoint_peer"] == peers0, "the replayer became a peer"
         n = len(fcu_setpoints(fcu))
         b.publish(1)  # sent after the replay was read: to the peer, whoever that is now
         wait_until(lambda: len(fcu_setpoints(fcu)) > n, 10, "the setpoint at the genuine FCU")
